@@ -1,0 +1,135 @@
+"""Cost benchmark: parameters, multiply-adds, CPU latency and peak memory of both AffineFormer
+variants against kornia's LoFTR architecture (random weights: weights do not change the cost).
+
+Multiply-adds are torch's FLOP counter divided by 2 (it counts 2 FLOPs per multiply-add; the paper's
+"GFLOPs" are multiply-adds). Latencies are medians over interleaved repeats in one process, so the
+ratios to LoFTR are meaningful on a shared machine even when absolute times drift. Peak memory is the
+peak resident-set growth of a fresh subprocess running one forward pass.
+
+Run: ``python benchmarks/cost.py`` or ``affineformer bench cost``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import time
+
+import torch
+
+PAPER = {  # Tab. "cost" of the paper (parameters in M, G multiply-adds at 1152x1152)
+    "affineformer-full": {"params_m": 12.8, "gmacs_1152": 1678},
+    "affineformer-light": {"params_m": 2.1, "gmacs_1152": 265},
+    "loftr (kornia)": {"params_m": 11.1, "gmacs_1152": 1767},
+}
+
+
+def make_model(name: str) -> torch.nn.Module:
+    if name == "loftr (kornia)":
+        from kornia.feature import LoFTR
+
+        return LoFTR(pretrained=None).eval()
+    from affineformer.model import build_model
+
+    return build_model(name.split("-")[1], weights=None).eval()
+
+
+def make_batch(h: int, w: int, seed: int = 0) -> dict:
+    g = torch.Generator().manual_seed(seed)
+    return {"image0": torch.rand(1, 1, h, w, generator=g), "image1": torch.rand(1, 1, h, w, generator=g)}
+
+
+def count_gmacs(model: torch.nn.Module, h: int, w: int) -> float:
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with torch.inference_mode(), FlopCounterMode(display=False) as counter:
+        model(make_batch(h, w))
+    return counter.get_total_flops() / 2e9
+
+
+def peak_memory_mb(name: str, h: int, w: int) -> float:
+    """Peak RSS growth (MB) of one forward pass, measured in a fresh process."""
+    code = (
+        "import resource, torch, sys; sys.path.insert(0, '.');"
+        "from affineformer.benchmarking.cost import make_model, make_batch;"
+        f"m = make_model({name!r}); b = make_batch({h}, {w});"
+        "base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss;"
+        "torch.set_grad_enabled(False); m(b);"
+        "print((resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - base) / 1024)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return float(out.stdout.strip().splitlines()[-1])
+
+
+def run(models: list[str], repeats: int, latency_hw: tuple[int, int], flops_sizes: list[tuple[int, int]],
+        threads: int | None, memory: bool) -> list[dict]:
+    if threads:
+        torch.set_num_threads(threads)
+    built = {n: make_model(n) for n in models}
+    rows = {n: {"model": n, "params_m": sum(p.numel() for p in m.parameters()) / 1e6} for n, m in built.items()}
+    for n, m in built.items():
+        for h, w in flops_sizes:
+            rows[n][f"gmacs_{w}x{h}"] = count_gmacs(m, h, w)
+    batch = make_batch(*latency_hw)
+    times: dict[str, list[float]] = {n: [] for n in models}
+    with torch.inference_mode():
+        for n, m in built.items():  # warm-up
+            m(batch)
+        for _ in range(repeats):  # interleaved, so drift affects every model alike
+            for n, m in built.items():
+                t0 = time.perf_counter()
+                m(batch)
+                times[n].append(time.perf_counter() - t0)
+    base = "loftr (kornia)"
+    for n in models:
+        rows[n]["latency_ms"] = 1000 * statistics.median(times[n])
+        if base in times:
+            rows[n]["latency_vs_loftr"] = statistics.median(times[n]) / statistics.median(times[base])
+        if memory:
+            rows[n]["peak_mem_mb"] = peak_memory_mb(n, *latency_hw)
+    return list(rows.values())
+
+
+def format_table(rows: list[dict], latency_hw: tuple[int, int]) -> str:
+    keys = [k for k in rows[0] if k != "model"]
+    head = "| model | " + " | ".join(keys) + " | paper params (M) | paper G MACs @1152 |"
+    lines = [head, "|" + "---|" * (len(keys) + 3)]
+    for r in rows:
+        p = PAPER.get(r["model"], {})
+        vals = [f"{r[k]:.3g}" if isinstance(r[k], float) else str(r[k]) for k in keys]
+        lines.append(f"| {r['model']} | " + " | ".join(vals) + f" | {p.get('params_m', '')} | {p.get('gmacs_1152', '')} |")
+    lines.append(f"(latency: median CPU forward at {latency_hw[1]}x{latency_hw[0]}, torch threads = "
+                 f"{torch.get_num_threads()})")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--models", default="affineformer-full,affineformer-light,loftr (kornia)")
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--latency-size", default="640x480", help="WxH for latency and memory")
+    ap.add_argument("--flops-sizes", default="1152x1152,640x480", help="comma-separated WxH")
+    ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--no-memory", action="store_true")
+    ap.add_argument("--json", default=None, help="also write the rows to this JSON file")
+    args = ap.parse_args(argv)
+
+    def hw(s: str) -> tuple[int, int]:
+        w, h = (int(v) for v in s.lower().split("x"))
+        return h, w
+
+    rows = run([m.strip() for m in args.models.split(",")], args.repeats, hw(args.latency_size),
+               [hw(s) for s in args.flops_sizes.split(",")], args.threads, not args.no_memory)
+    print(format_table(rows, hw(args.latency_size)))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(rows, f, indent=2)
+    return 0
+
+
+
+if __name__ == "__main__":
+    sys.exit(main())

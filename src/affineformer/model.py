@@ -1,0 +1,167 @@
+"""AffineFormer (paper Fig. 2): backbone -> position encoding -> interleaved self/cross blocks ->
+dual-softmax + MNN coarse matches at 1/8 -> correlation refinement at 1/2.
+
+Example::
+
+    >>> import torch, affineformer
+    >>> model = affineformer.build_model("light", weights=None)
+    >>> out = model({"image0": torch.rand(1, 1, 240, 320), "image1": torch.rand(1, 1, 240, 320)})
+    >>> sorted(out)
+    ['batch_indexes', 'confidence', 'keypoints0', 'keypoints1']
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from .backbone import build_backbone
+from .config import ModelConfig, model_config
+from .matching import dual_softmax, mutual_nearest_matches, similarity_matrix
+from .position_encoding import position_encoding_map
+from .refinement import FineRefiner, cell_centers_px
+from .transformer import AttentionStack
+from .weights import default_weights_path, load_weights
+
+#: Inputs are padded bottom-right to a multiple of this (1/32 tokens must tile the 1/8 grid).
+DIVISOR = 32
+
+
+def pad_image(image: torch.Tensor, mask: torch.Tensor | None, divisor: int = DIVISOR) -> tuple[torch.Tensor, torch.Tensor]:
+    """Zero-pad ``(B, 1, H, W)`` bottom-right to multiples of ``divisor``; returns it and the valid mask
+    ``(B, Hp, Wp)`` bool (the input ``mask`` (B, H, W) AND not padding)."""
+    b, _, h, w = image.shape
+    hp, wp = -(-h // divisor) * divisor, -(-w // divisor) * divisor
+    valid = torch.ones(b, h, w, dtype=torch.bool, device=image.device) if mask is None else mask.to(torch.bool)
+    if (hp, wp) != (h, w):
+        image = F.pad(image, (0, wp - w, 0, hp - h))
+        valid = F.pad(valid, (0, wp - w, 0, hp - h), value=False)
+    return image, valid
+
+
+def coarse_mask(valid: torch.Tensor, stride: int = 8) -> torch.Tensor:
+    """``(B, Hp, Wp)`` pixel mask -> ``(B, Hp/stride, Wp/stride)``: a cell is valid when the pixel at its
+    centre is (centre ``stride*c + (stride-1)/2`` lies in pixel ``stride*c + stride/2``)."""
+    return valid[:, stride // 2 :: stride, stride // 2 :: stride]
+
+
+def _check_image(name: str, image: torch.Tensor) -> None:
+    if not isinstance(image, torch.Tensor) or image.dim() != 4 or image.shape[1] != 1:
+        raise ValueError(f"{name} must be a (B, 1, H, W) tensor, got {getattr(image, 'shape', type(image))}")
+    if image.shape[-1] < 8 or image.shape[-2] < 8:
+        raise ValueError(f"{name} is {tuple(image.shape[-2:])}: smaller than one 8x8 coarse cell")
+
+
+class AffineFormer(nn.Module):
+    """The matcher. See :meth:`forward` for inputs and outputs, ``docs/conventions.md`` for coordinates."""
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.backbone = build_backbone(config.backbone, config.d_model, config.fine_dim)
+        self.attention = AttentionStack(config)
+        self.refiner = FineRefiner(config.fine_dim, config.fine_window, config.fine_hidden)
+        # channels-last layout for every 4-D weight and the 1/8 maps: same numbers, 1.3-1.7x faster
+        # convolutions, pooling and resampling on CPU (oneDNN) and GPU (cuDNN)
+        self.to(memory_format=torch.channels_last)
+
+    @property
+    def fine_radius_px(self) -> float:
+        """``R``: refined point = target cell centre + offset * R (pixels)."""
+        return self.refiner.radius_px
+
+    def _features(self, img0: torch.Tensor, img1: torch.Tensor):
+        if img0.shape == img1.shape:
+            c, f = self.backbone(torch.cat([img0, img1]))
+            b = img0.shape[0]
+            return c[:b], c[b:], f[:b], f[b:]
+        c0, f0 = self.backbone(img0)
+        c1, f1 = self.backbone(img1)
+        return c0, c1, f0, f1
+
+    def extract(self, batch: dict) -> dict:
+        """Dense outputs used for supervision (keys in docs/conventions.md).
+
+        Args: ``batch`` with ``image0``/``image1`` (B, 1, H, W) in [0, 1], optional ``mask0``/``mask1``
+        (B, H, W) bool (True = real pixel).
+        """
+        _check_image("image0", batch["image0"])
+        _check_image("image1", batch["image1"])
+        img0, valid0 = pad_image(batch["image0"], batch.get("mask0"))
+        img1, valid1 = pad_image(batch["image1"], batch.get("mask1"))
+        c0, c1, f0, f1 = self._features(img0, img1)
+        hw0_c, hw1_c = tuple(c0.shape[-2:]), tuple(c1.shape[-2:])
+        m0, m1 = coarse_mask(valid0), coarse_mask(valid1)
+        cl = torch.channels_last
+        c0 = (c0 + position_encoding_map(*hw0_c, self.config.d_model, c0.device).to(c0.dtype)).contiguous(memory_format=cl)
+        c1 = (c1 + position_encoding_map(*hw1_c, self.config.d_model, c1.device).to(c1.dtype)).contiguous(memory_format=cl)
+        c0, c1, infos = self.attention(c0, c1, m0, m1)
+        feat_c0, feat_c1 = c0.flatten(2).transpose(1, 2), c1.flatten(2).transpose(1, 2)
+        mask0_c, mask1_c = m0.flatten(1), m1.flatten(1)
+        sim = similarity_matrix(feat_c0, feat_c1, self.config.temperature, mask0_c, mask1_c)
+        return {
+            "feat_c0": feat_c0, "feat_c1": feat_c1, "feat_f0": f0, "feat_f1": f1,
+            "hw0_c": hw0_c, "hw1_c": hw1_c, "hw0_f": tuple(f0.shape[-2:]), "hw1_f": tuple(f1.shape[-2:]),
+            "mask0_c": mask0_c, "mask1_c": mask1_c, "sim_matrix": sim,
+            "conf_matrix": dual_softmax(sim, mask0_c, mask1_c), "flows": infos,
+            "image_hw0": tuple(batch["image0"].shape[-2:]), "image_hw1": tuple(batch["image1"].shape[-2:]),
+        }
+
+    def refine(self, feats: dict, b_ids: torch.Tensor, i_ids: torch.Tensor, j_ids: torch.Tensor) -> dict:
+        """Refine coarse matches ``(b, i, j)``: keypoints0 / center1 / offset / keypoints1 (K, 2)."""
+        center0 = cell_centers_px(i_ids, feats["hw0_c"][1])
+        center1 = cell_centers_px(j_ids, feats["hw1_c"][1])
+        offset = self.refiner(feats["feat_f0"], feats["feat_f1"], b_ids, center0, center1)
+        return {"keypoints0": center0, "center1": center1, "offset": offset,
+                "keypoints1": center1 + offset * self.fine_radius_px}
+
+    def forward(self, batch: dict, return_intermediates: bool = False) -> dict:
+        """Match the image pairs of ``batch``.
+
+        Args:
+            batch: ``image0``, ``image1`` ``(B, 1, H, W)`` float in [0, 1] (any H, W >= 8; the two images
+                may differ in size); optional ``mask0``, ``mask1`` ``(B, H, W)`` bool.
+            return_intermediates: also return ``intermediates``: per cross block a dict with ``flow0``
+                (B, H/32', W/32', 2) in image-1 1/8-grid coordinates, ``log_sigma0``, ``affine0``
+                (B, H8/4, W8/4, 2, 3), ``fusion0`` (B, H8, W8), and the same with suffix 1 (1 -> 0).
+        Returns:
+            a new dict: ``keypoints0``, ``keypoints1`` (K, 2) float pixels (x, y) of the input images,
+            ``confidence`` (K,), ``batch_indexes`` (K,) long.
+        """
+        feats = self.extract(batch)
+        cfg = self.config
+        mt = mutual_nearest_matches(feats["conf_matrix"], cfg.match_threshold, feats["hw0_c"], feats["hw1_c"],
+                                    feats["mask0_c"], feats["mask1_c"], cfg.border_rm, cfg.max_matches)
+        ref = self.refine(feats, mt["b_ids"], mt["i_ids"], mt["j_ids"])
+        h1, w1 = feats["image_hw1"]
+        kp1 = torch.stack([ref["keypoints1"][:, 0].clamp(0, w1 - 1), ref["keypoints1"][:, 1].clamp(0, h1 - 1)], -1)
+        out = {"keypoints0": ref["keypoints0"], "keypoints1": kp1, "confidence": mt["scores"],
+               "batch_indexes": mt["b_ids"]}
+        if return_intermediates:
+            out["intermediates"] = feats["flows"]
+        return out
+
+
+def build_model(variant: str = "light", weights: str | None = "default", **overrides) -> AffineFormer:
+    """Build a model of the paper's ``variant`` ("full" or "light"), in eval mode.
+
+    Args:
+        weights: "default" (the weights shipped in the package for this variant; random initialisation
+            with a warning until they exist), None (random), or a path to a ``.safetensors`` /
+            checkpoint file.
+        overrides: fields of :class:`~affineformer.config.ModelConfig` (ablation switches, threshold...).
+    """
+    model = AffineFormer(model_config(variant, **overrides))
+    if weights == "default":
+        path = default_weights_path(variant)
+        if path.is_file():
+            load_weights(model, path)
+        else:
+            warnings.warn(f"no shipped weights for the {variant!r} variant yet: using random initialisation",
+                          stacklevel=2)
+    elif weights is not None:
+        load_weights(model, weights)
+    return model.eval()

@@ -1,0 +1,97 @@
+"""Reading and writing model weights (fp16 safetensors with the model config in the metadata)."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import torch
+
+from .errors import UserError
+
+WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+
+#: Config fields that change tensor shapes or the computation: a file must agree on them.
+ARCH_FIELDS = ("backbone", "d_model", "fine_dim", "n_blocks", "n_heads", "mlp_ratio", "dwconv_kernel",
+               "flow_hidden", "window", "patch_factor", "fine_window", "fine_hidden", "use_local_attention",
+               "use_selective_fusion")
+
+
+def default_weights_path(variant: str) -> Path:
+    return WEIGHTS_DIR / f"affineformer-{variant}.safetensors"
+
+
+def save_weights(model: torch.nn.Module, path: str | os.PathLike, extra_metadata: dict | None = None) -> Path:
+    """Write ``model``'s state dict as fp16 safetensors (float tensors halved), atomically."""
+    from safetensors.torch import save_file
+
+    path = Path(path)
+    state = {k: (v.detach().half() if v.is_floating_point() else v.detach()).contiguous().cpu()
+             for k, v in model.state_dict().items()}
+    meta = {"format": "affineformer", "config": json.dumps(model.config.to_dict())}
+    meta.update({k: str(v) for k, v in (extra_metadata or {}).items()})
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+    os.close(fd)
+    try:
+        save_file(state, tmp, metadata=meta)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+    return path
+
+
+def read_state_dict(path: str | os.PathLike) -> tuple[dict[str, torch.Tensor], dict]:
+    """State dict and config dict (may be empty) from a ``.safetensors`` file or a torch/Lightning checkpoint."""
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"weights file not found: {path}")
+    if path.suffix == ".safetensors":
+        from safetensors import safe_open
+
+        try:
+            with safe_open(str(path), framework="pt") as f:
+                meta = f.metadata() or {}
+                state = {k: f.get_tensor(k) for k in f.keys()}
+        except Exception as exc:  # safetensors raises several types for corrupt files
+            raise UserError(f"cannot read weights file {path}: not a valid safetensors file ({type(exc).__name__})") from None
+        cfg = json.loads(meta["config"]) if "config" in meta else {}
+        return state, cfg
+    try:
+        obj = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise UserError(f"cannot read weights file {path}: not a valid checkpoint ({type(exc).__name__})") from None
+    if isinstance(obj, dict) and "state_dict" in obj:
+        cfg = obj.get("hyper_parameters", {}).get("model_config", {}) if isinstance(obj.get("hyper_parameters"), dict) else {}
+        obj = {k.removeprefix("model."): v for k, v in obj["state_dict"].items() if k.startswith("model.")} or obj["state_dict"]
+        return obj, cfg
+    if not isinstance(obj, dict):
+        raise UserError(f"cannot read weights file {path}: unexpected content")
+    return obj, {}
+
+
+def load_weights(model: torch.nn.Module, path: str | os.PathLike) -> None:
+    """Load weights into ``model`` (cast to its dtype); clear one-line errors on any mismatch."""
+    state, cfg = read_state_dict(path)
+    mine = model.config.to_dict()
+    diff = [k for k in ARCH_FIELDS if k in cfg and cfg[k] != mine[k]]
+    if diff:
+        what = ", ".join(f"{k}={cfg[k]!r} (model has {mine[k]!r})" for k in diff)
+        raise UserError(f"weights file {path} was saved for another architecture: {what}")
+    own = model.state_dict()
+    missing = sorted(set(own) - set(state))
+    unexpected = sorted(set(state) - set(own))
+    bad_shape = sorted(k for k in set(own) & set(state) if own[k].shape != state[k].shape)
+    if missing or unexpected or bad_shape:
+        parts = []
+        if missing:
+            parts.append(f"{len(missing)} missing (e.g. {missing[0]})")
+        if unexpected:
+            parts.append(f"{len(unexpected)} unexpected (e.g. {unexpected[0]})")
+        if bad_shape:
+            parts.append(f"{len(bad_shape)} with other shapes (e.g. {bad_shape[0]})")
+        raise UserError(f"weights file {path} does not fit the model: " + "; ".join(parts))
+    model.load_state_dict({k: v.to(own[k].dtype) for k, v in state.items()})

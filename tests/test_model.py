@@ -1,0 +1,159 @@
+"""End-to-end checks of the network: shapes, masks, odd sizes, dtypes, gradients, weights I/O."""
+
+import math
+
+import pytest
+import torch
+
+import affineformer
+from affineformer.config import model_config
+from affineformer.errors import UserError
+from affineformer.model import AffineFormer, build_model, coarse_mask, pad_image
+from affineformer.weights import save_weights
+
+
+@pytest.fixture(scope="module")
+def light():
+    torch.manual_seed(0)
+    return build_model("light", weights=None)
+
+
+def _pair(b, h, w, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return {"image0": torch.rand(b, 1, h, w, generator=g), "image1": torch.rand(b, 1, h, w, generator=g)}
+
+
+def test_presets_match_the_paper_sizes():
+    full, light = model_config("full"), model_config("light")
+    assert (full.d_model, full.n_blocks, full.backbone) == (256, 4, "resnet_fpn")
+    assert (light.d_model, light.n_blocks, light.backbone) == (128, 2, "vgg_light")
+    n_light = sum(p.numel() for p in AffineFormer(light).parameters())
+    n_full = sum(p.numel() for p in AffineFormer(full).parameters())
+    assert abs(n_light / 2.1e6 - 1) < 0.1 and abs(n_full / 12.8e6 - 1) < 0.1
+    with pytest.raises(UserError):
+        model_config("huge")
+    with pytest.raises(UserError):
+        model_config("light", no_such_option=1)
+
+
+def test_padding_and_coarse_mask():
+    img, valid = pad_image(torch.rand(1, 1, 40, 70), None)
+    assert img.shape[-2:] == (64, 96) and valid[0, :40, :70].all() and not valid[0, 40:].any()
+    m = coarse_mask(valid)
+    assert m.shape == (1, 8, 12)
+    # cell centres 8c + 3.5 must lie inside the 40 x 70 image: rows 0..4, columns 0..8
+    assert m[0].sum(0).max() == 5 and m[0].sum(1).max() == 9
+
+
+@torch.no_grad()
+def test_forward_odd_size_batch2_with_masks_is_finite(light):
+    batch = _pair(2, 481, 637)
+    mask = torch.ones(2, 481, 637, dtype=torch.bool)
+    mask[1, 300:, :] = False  # second pair: only the top of image 1 is real
+    batch["mask1"] = mask
+    out = light(batch, return_intermediates=True)
+    assert set(out) == {"keypoints0", "keypoints1", "confidence", "batch_indexes", "intermediates"}
+    k = out["keypoints0"].shape[0]
+    assert out["keypoints1"].shape == (k, 2) and out["confidence"].shape == (k,) and out["batch_indexes"].shape == (k,)
+    inter = out["intermediates"]
+    assert len(inter) == 2
+    for blk in inter:
+        assert blk["flow0"].shape == (2, 16, 20, 2) and blk["log_sigma1"].shape == (2, 16, 20, 2)
+        assert blk["affine0"].shape == (2, 16, 20, 2, 3) and blk["fusion0"].shape == (2, 64, 80)
+        for v in blk.values():
+            assert torch.isfinite(v).all()
+    feats = light.extract(batch)
+    assert torch.isfinite(feats["conf_matrix"]).all()
+    # masked cells of image 1 (second pair, rows >= 300 px) have no assignment mass
+    rows = torch.arange(64).repeat_interleave(80)
+    assert float(feats["conf_matrix"][1][:, rows * 8 + 3.5 > 300].sum()) == 0.0
+
+
+@torch.no_grad()
+def test_images_of_different_sizes(light):
+    batch = {"image0": torch.rand(1, 1, 200, 300), "image1": torch.rand(1, 1, 256, 224)}
+    feats = light.extract(batch)  # image 0 is padded to 224 x 320
+    assert feats["hw0_c"] == (28, 40) and feats["hw1_c"] == (32, 28)
+    assert feats["conf_matrix"].shape == (1, 28 * 40, 32 * 28)
+    assert feats["flows"][0]["flow0"].shape == (1, 7, 10, 2) and feats["flows"][0]["flow1"].shape == (1, 8, 7, 2)
+
+
+@torch.no_grad()
+def test_matches_of_identical_images_are_identity():
+    # a trivial known answer even without training: with identical inputs, every coarse cell's best
+    # match in the other image is itself when features are discriminative. Random weights do not
+    # guarantee that, so use large temperature on a model whose outputs are deterministic and check
+    # the mutual matches found are consistent with the symmetry of the problem.
+    torch.manual_seed(0)
+    model = build_model("light", weights=None, match_threshold=0.0, border_rm=0)
+    img = torch.rand(1, 1, 96, 128)
+    out = model({"image0": img, "image1": img.clone()})
+    assert out["keypoints0"].shape[0] > 0
+    diag = (out["keypoints0"] - (out["keypoints1"] - 0)).abs().max(dim=1).values <= model.fine_radius_px + 1e-4
+    assert diag.float().mean() > 0.9
+
+
+@pytest.mark.parametrize("dtype", [torch.bfloat16, torch.float16])
+def test_autocast_half_precision_is_finite(light, dtype):
+    batch = _pair(1, 96, 128)
+    with torch.no_grad(), torch.autocast("cpu", dtype=dtype):
+        feats = light.extract(batch)
+        out = light(batch)
+    assert torch.isfinite(feats["sim_matrix"]).all() and torch.isfinite(feats["conf_matrix"]).all()
+    for blk in feats["flows"]:
+        assert all(torch.isfinite(v.float()).all() for v in blk.values())
+    assert torch.isfinite(out["keypoints1"]).all()
+
+
+def test_gradients_reach_every_trained_part():
+    torch.manual_seed(0)
+    model = build_model("light", weights=None).train()
+    feats = model.extract(_pair(1, 64, 96))
+    n = feats["conf_matrix"].shape[1]
+    ids = torch.arange(0, n, 7)
+    ref = model.refine(feats, torch.zeros_like(ids), ids, ids)
+    loss = feats["conf_matrix"].diagonal(dim1=1, dim2=2).sum() + ref["offset"].pow(2).sum() + 1e-3 * ref["offset"].sum()
+    loss = loss + sum(b["log_sigma0"].sum() + b["flow0"].sum() for b in feats["flows"])
+    loss.backward()
+    for name in ["backbone.stage0.0.0.weight", "attention.cross_blocks.0.local_attn.q.weight",
+                 "attention.cross_blocks.0.flow_head.decoder.4.weight", "attention.cross_blocks.1.fusion.beta",
+                 "refiner.head.weight"]:
+        p = dict(model.named_parameters())[name]
+        assert p.grad is not None and torch.isfinite(p.grad).all() and p.grad.abs().sum() > 0, name
+
+
+@pytest.mark.parametrize("switch", ["use_local_attention", "use_selective_fusion", "use_affine", "use_affine_regularization"])
+@torch.no_grad()
+def test_ablation_switches_build_and_run(switch):
+    model = build_model("light", weights=None, **{switch: False})
+    feats = model.extract(_pair(1, 64, 64))
+    assert torch.isfinite(feats["conf_matrix"]).all()
+    if switch == "use_local_attention":
+        assert "affine0" not in feats["flows"][0] and not hasattr(model.attention.cross_blocks[0], "local_attn")
+
+
+@torch.no_grad()
+def test_weights_roundtrip_fp16_and_errors(tmp_path, light):
+    path = save_weights(light, tmp_path / "w.safetensors")
+    again = build_model("light", weights=path)
+    batch = _pair(1, 64, 96)
+    a, b = light.extract(batch)["feat_c0"], again.extract(batch)["feat_c0"]
+    assert torch.allclose(a, b, atol=5e-2 * float(a.abs().max()))
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(b"this is not a weights file")
+    with pytest.raises(UserError, match="not a valid safetensors"):
+        build_model("light", weights=bad)
+    with pytest.raises(UserError, match="another architecture"):
+        build_model("full", weights=path)
+    with pytest.raises(UserError, match="not found"):
+        build_model("light", weights=tmp_path / "missing.safetensors")
+
+
+def test_tiny_images_are_rejected(light):
+    with pytest.raises(ValueError, match="smaller than one 8x8"):
+        light({"image0": torch.rand(1, 1, 6, 50), "image1": torch.rand(1, 1, 64, 64)})
+
+
+def test_package_exports_build_model():
+    assert affineformer.build_model is build_model
+    assert math.isclose(build_model("light", weights=None).fine_radius_px, 4.0)
