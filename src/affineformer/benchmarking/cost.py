@@ -26,12 +26,17 @@ PAPER = {  # Tab. "cost" of the paper (parameters in M, G multiply-adds at 1152x
     "loftr (kornia)": {"params_m": 11.1, "gmacs_1152": 1767},
 }
 
+#: kornia's LoFTR as shipped, and the same with its weights in channels-last layout (the memory-layout
+#: speed-up AffineFormer uses, applied to the baseline too, for a like-for-like comparison).
+BASELINES = ("loftr (kornia)", "loftr (kornia) channels-last")
+
 
 def make_model(name: str) -> torch.nn.Module:
-    if name == "loftr (kornia)":
+    if name in BASELINES:
         from kornia.feature import LoFTR
 
-        return LoFTR(pretrained=None).eval()
+        model = LoFTR(pretrained=None).eval()
+        return model.to(memory_format=torch.channels_last) if "channels-last" in name else model
     from affineformer.model import build_model
 
     return build_model(name.split("-")[1], weights=None).eval()
@@ -83,11 +88,11 @@ def run(models: list[str], repeats: int, latency_hw: tuple[int, int], flops_size
                 t0 = time.perf_counter()
                 m(batch)
                 times[n].append(time.perf_counter() - t0)
-    base = "loftr (kornia)"
     for n in models:
         rows[n]["latency_ms"] = 1000 * statistics.median(times[n])
-        if base in times:
-            rows[n]["latency_vs_loftr"] = statistics.median(times[n]) / statistics.median(times[base])
+        for base, key in zip(BASELINES, ("latency_vs_loftr", "latency_vs_loftr_cl"), strict=True):
+            if base in times:
+                rows[n][key] = statistics.median(times[n]) / statistics.median(times[base])
         if memory:
             rows[n]["peak_mem_mb"] = peak_memory_mb(n, *latency_hw)
     return list(rows.values())
@@ -98,7 +103,7 @@ def format_table(rows: list[dict], latency_hw: tuple[int, int]) -> str:
     head = "| model | " + " | ".join(keys) + " | paper params (M) | paper G MACs @1152 |"
     lines = [head, "|" + "---|" * (len(keys) + 3)]
     for r in rows:
-        p = PAPER.get(r["model"], {})
+        p = PAPER.get(r["model"].replace(" channels-last", ""), {})
         vals = [f"{r[k]:.3g}" if isinstance(r[k], float) else str(r[k]) for k in keys]
         lines.append(f"| {r['model']} | " + " | ".join(vals) + f" | {p.get('params_m', '')} | {p.get('gmacs_1152', '')} |")
     lines.append(f"(latency: median CPU forward at {latency_hw[1]}x{latency_hw[0]}, torch threads = "
@@ -108,7 +113,7 @@ def format_table(rows: list[dict], latency_hw: tuple[int, int]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--models", default="affineformer-full,affineformer-light,loftr (kornia)")
+    ap.add_argument("--models", default="affineformer-full,affineformer-light," + ",".join(BASELINES))
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--latency-size", default="640x480", help="WxH for latency and memory")
     ap.add_argument("--flops-sizes", default="1152x1152,640x480", help="comma-separated WxH")

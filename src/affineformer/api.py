@@ -1,0 +1,407 @@
+"""One-call matching: images in, NumPy matches in original-image pixels out.
+
+Example::
+
+    >>> from affineformer.api import Matcher
+    >>> matcher = Matcher("light")
+    >>> result = matcher.match("a.jpg", "b.jpg", geometry="homography")  # doctest: +SKIP
+    >>> result.keypoints0.shape, result.inliers.sum(), result.matrix      # doctest: +SKIP
+
+Images may be paths, NumPy arrays (gray / RGB / RGBA, uint8 / uint16 / float in [0, 1]) or torch
+tensors (see :func:`affineformer.io.to_gray_float`). Keypoints follow docs/conventions.md (centre of
+the top-left pixel at ``(0, 0)``) in the pixels of the *original* images, whatever ``max_size`` did.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .errors import UserError
+from .io import LoadedImage, atomic_output, load_image, network_to_original
+
+logger = logging.getLogger(__name__)
+
+#: Longest image side used when ``max_size`` is not given (photos above it are downscaled).
+DEFAULT_MAX_SIZE = 1600
+#: Side multiple the model pads to; pairs whose padded sizes agree share a batch.
+PAD_MULTIPLE = 32
+GEOMETRIES = ("homography", "fundamental", "essential")
+#: Default RANSAC thresholds in original-image pixels.
+DEFAULT_RANSAC_THRESHOLD = {"homography": 3.0, "fundamental": 1.0, "essential": 1.0}
+#: Fewest matches each model can be estimated from.
+MIN_MATCHES = {"homography": 4, "fundamental": 8, "essential": 5}
+#: Seed of the random initialisation when no trained weights are loaded (keeps runs repeatable).
+INIT_SEED = 0
+
+
+@dataclass
+class MatchResult:
+    """Matches of one image pair.
+
+    Attributes:
+        keypoints0, keypoints1: ``(K, 2)`` float32 ``(x, y)`` pixels of the original images.
+        confidence: ``(K,)`` float32 coarse matching score in ``[0, 1]``.
+        inliers: ``(K,)`` bool RANSAC inlier mask, or ``None`` without ``geometry``.
+        geometry: "homography" | "fundamental" | "essential" | None.
+        matrix: the fitted ``(3, 3)`` H (image 0 -> 1), F or E (``x1^T F x0 = 0``), or ``None``
+            when not requested or not estimable (too few matches / degenerate).
+        rotation, translation: relative pose ``X1 = R X0 + t`` (``|t| = 1``) for "essential".
+        image_size0, image_size1: ``(W, H)`` of the original images.
+        scale0, scale1: original pixels per network pixel ``(sx, sy)``.
+        network_size0, network_size1: ``(W, H)`` of the images the network saw.
+        intermediates: when requested, one dict per cross block of NumPy arrays without the batch
+            dimension (``flow0``, ``log_sigma0``, ``affine0``, ``fusion0`` and the ``1`` versions), in
+            the network's 1/8-grid coordinates.
+    """
+
+    keypoints0: np.ndarray
+    keypoints1: np.ndarray
+    confidence: np.ndarray
+    image_size0: tuple[int, int]
+    image_size1: tuple[int, int]
+    scale0: tuple[float, float] = (1.0, 1.0)
+    scale1: tuple[float, float] = (1.0, 1.0)
+    network_size0: tuple[int, int] | None = None
+    network_size1: tuple[int, int] | None = None
+    inliers: np.ndarray | None = None
+    geometry: str | None = None
+    matrix: np.ndarray | None = None
+    rotation: np.ndarray | None = None
+    translation: np.ndarray | None = None
+    intermediates: list[dict[str, np.ndarray]] | None = field(default=None, repr=False)
+
+    def __len__(self) -> int:
+        return int(len(self.keypoints0))
+
+    @property
+    def num_inliers(self) -> int | None:
+        return None if self.inliers is None else int(self.inliers.sum())
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The arrays saved by :meth:`save` (``inliers`` and ``matrix`` only when estimated)."""
+        out = {"keypoints0": self.keypoints0, "keypoints1": self.keypoints1, "confidence": self.confidence}
+        if self.inliers is not None:
+            out["inliers"] = self.inliers
+        if self.matrix is not None:
+            out["matrix"] = self.matrix
+        if self.rotation is not None and self.translation is not None:
+            out["rotation"], out["translation"] = self.rotation, self.translation
+        return out
+
+    def save(self, path) -> None:
+        """Write :meth:`arrays` to an ``.npz`` file atomically (the name is used exactly as given)."""
+        with atomic_output(path) as tmp, open(tmp, "wb") as f:
+            np.savez(f, **self.arrays())
+
+    def summary(self) -> str:
+        """One line: number of matches (and inliers)."""
+        text = f"{len(self)} matches"
+        if self.geometry is not None:
+            fitted = "" if self.matrix is not None else ", not estimable"
+            text += f", {self.num_inliers} {self.geometry} inliers{fitted}"
+        return text
+
+
+def estimate_geometry(
+    keypoints0: np.ndarray,
+    keypoints1: np.ndarray,
+    geometry: str,
+    K0: np.ndarray | None = None,
+    K1: np.ndarray | None = None,
+    threshold: float | None = None,
+    confidence: float = 0.9999,
+    max_iters: int = 10000,
+) -> tuple[np.ndarray | None, np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """Fit H, F or E with OpenCV RANSAC.
+
+    Args:
+        keypoints0, keypoints1: ``(K, 2)`` matched pixels.
+        geometry: "homography", "fundamental" or "essential" (needs ``K0``, ``K1`` in the same pixels).
+        threshold: inlier threshold in pixels (defaults in :data:`DEFAULT_RANSAC_THRESHOLD`); for the
+            essential matrix it is divided by the mean focal length.
+    Returns:
+        ``(matrix or None, inliers (K,) bool, R or None, t or None)``.
+    """
+    import cv2
+
+    if geometry not in GEOMETRIES:
+        raise UserError(f"unknown geometry {geometry!r}; choose one of {', '.join(GEOMETRIES)}")
+    thr = DEFAULT_RANSAC_THRESHOLD[geometry] if threshold is None else float(threshold)
+    if not thr > 0:
+        raise UserError(f"RANSAC threshold must be positive, got {threshold}")
+    p0 = np.asarray(keypoints0, np.float64).reshape(-1, 2)
+    p1 = np.asarray(keypoints1, np.float64).reshape(-1, 2)
+    n = len(p0)
+    none = np.zeros(n, dtype=bool)
+    if geometry == "essential":
+        K0, K1 = _check_intrinsics(K0, "K0"), _check_intrinsics(K1, "K1")
+    if n < MIN_MATCHES[geometry]:
+        return None, none, None, None
+
+    if geometry == "homography":
+        H, mask = cv2.findHomography(p0, p1, cv2.RANSAC, thr, maxIters=max_iters, confidence=confidence)
+        return (None, none, None, None) if H is None else (H, mask.ravel().astype(bool), None, None)
+    if geometry == "fundamental":
+        F, mask = cv2.findFundamentalMat(p0, p1, cv2.FM_RANSAC, thr, confidence, max_iters)
+        if F is None or F.shape != (3, 3):
+            return None, none, None, None
+        return F, mask.ravel().astype(bool), None, None
+
+    n0 = cv2.undistortPoints(p0.reshape(-1, 1, 2), K0, None).reshape(-1, 2)
+    n1 = cv2.undistortPoints(p1.reshape(-1, 1, 2), K1, None).reshape(-1, 2)
+    focal = np.mean([K0[0, 0], K0[1, 1], K1[0, 0], K1[1, 1]])
+    E_all, mask = cv2.findEssentialMat(
+        n0, n1, np.eye(3), method=cv2.RANSAC, prob=confidence, threshold=thr / focal, maxIters=max_iters
+    )
+    if E_all is None or mask is None:
+        return None, none, None, None
+    inliers = mask.ravel().astype(bool)
+    best = None
+    for k in range(E_all.shape[0] // 3):  # up to 3 solutions: keep the one most points lie in front of
+        E = E_all[3 * k : 3 * k + 3]
+        count, R, t, _ = cv2.recoverPose(E, n0[inliers], n1[inliers], np.eye(3))
+        if best is None or count > best[0]:
+            best = (count, E, R, t.ravel())
+    if best is None:
+        return None, none, None, None
+    return best[1], inliers, best[2], best[3]
+
+
+def _check_intrinsics(K: Any, name: str) -> np.ndarray:
+    if K is None:
+        raise UserError(f"geometry 'essential' needs camera intrinsics {name} (3x3)")
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise UserError(f"{name} must be a 3x3 intrinsics matrix with positive focal lengths")
+    return K
+
+
+def resolve_device(device: str = "auto"):
+    """ "auto" -> CUDA if available, else Apple MPS, else CPU; otherwise a checked torch.device."""
+    import torch
+
+    if device == "auto":
+        if torch.cuda.is_available():
+            return torch.device("cuda")
+        mps = getattr(torch.backends, "mps", None)
+        return torch.device("mps" if mps is not None and mps.is_available() else "cpu")
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError):
+        raise UserError(f"unknown device {device!r} (use auto, cpu, cuda or cuda:N)") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise UserError(f"device {device!r} requested but CUDA is not available")
+    if dev.type == "cuda" and dev.index is not None and dev.index >= torch.cuda.device_count():
+        raise UserError(f"device {device!r} does not exist ({torch.cuda.device_count()} CUDA device(s))")
+    return dev
+
+
+class Matcher:
+    """Load the model once, then match image pairs.
+
+    Args:
+        variant: "light" or "full".
+        weights: "default" (shipped weights), None (random init, seeded so runs repeat) or a path.
+        device: "auto", "cpu", "cuda", "cuda:1", ...
+        max_size: longest image side seen by the network; None uses :data:`DEFAULT_MAX_SIZE` and logs
+            a one-line notice when it downsizes; 0 never resizes.
+        threshold: coarse matching score threshold (None: the model's default, 0.2).
+    """
+
+    def __init__(
+        self,
+        variant: str = "light",
+        weights: str | None = "default",
+        device: str = "auto",
+        max_size: int | None = None,
+        threshold: float | None = None,
+    ) -> None:
+        import torch
+
+        from .model import build_model
+
+        if max_size is not None and max_size != 0 and max_size < 8:
+            raise UserError(f"max_size must be 0 (no resizing) or at least 8 px, got {max_size}")
+        if threshold is not None and not 0.0 <= threshold < 1.0:
+            raise UserError(f"threshold must lie in [0, 1), got {threshold}")
+        self.device = resolve_device(device)
+        self.max_size = max_size
+        overrides = {} if threshold is None else {"match_threshold": float(threshold)}
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(INIT_SEED)
+            model = build_model(variant=variant, weights=weights, **overrides)
+        self.model = model.eval().to(self.device)
+        self.variant = variant
+        self.weights = weights
+        self._resize_noticed = False
+
+    @property
+    def threshold(self) -> float:
+        return float(self.model.config.match_threshold)
+
+    def load(self, image: Any, name: str | None = None) -> LoadedImage:
+        """Load and resize one image as :meth:`match` does."""
+        if self.max_size == 0:
+            return load_image(image, None, name)
+        loaded = load_image(image, self.max_size or DEFAULT_MAX_SIZE, name)
+        if self.max_size is None and loaded.scale != (1.0, 1.0) and not self._resize_noticed:
+            self._resize_noticed = True  # once per Matcher, not once per image
+            w, h = loaded.original_size
+            logger.warning(
+                "note: %s is %dx%d, matching it at %dx%d (larger images are downscaled to max_size=%d)",
+                loaded.name,
+                w,
+                h,
+                *loaded.size,
+                DEFAULT_MAX_SIZE,
+            )
+        return loaded
+
+    def match(
+        self,
+        image0: Any,
+        image1: Any,
+        geometry: str | None = None,
+        K0: np.ndarray | None = None,
+        K1: np.ndarray | None = None,
+        ransac_threshold: float | None = None,
+        return_intermediates: bool = False,
+    ) -> MatchResult:
+        """Match one pair; see :class:`MatchResult`. ``K0``/``K1`` are in original-image pixels."""
+        return self.match_batch(
+            [(image0, image1)],
+            geometry=geometry,
+            K0=K0,
+            K1=K1,
+            ransac_threshold=ransac_threshold,
+            return_intermediates=return_intermediates,
+        )[0]
+
+    __call__ = match
+
+    def match_batch(
+        self,
+        pairs: Sequence[tuple[Any, Any]],
+        batch_size: int = 4,
+        geometry: str | None = None,
+        K0: np.ndarray | None = None,
+        K1: np.ndarray | None = None,
+        ransac_threshold: float | None = None,
+        return_intermediates: bool = False,
+    ) -> list[MatchResult]:
+        """Match many pairs, running up to ``batch_size`` pairs per forward pass.
+
+        Pairs whose images pad to the same multiple of 32 are batched together: each image is
+        zero-padded bottom-right to that size with a validity mask, exactly what the model does to a
+        single image, so batching does not change which cells can match. Results come back in input
+        order. ``K0``/``K1`` (one pair of intrinsics for all pairs) are used by "essential".
+        """
+        if geometry is not None and geometry not in GEOMETRIES:
+            raise UserError(f"unknown geometry {geometry!r}; choose one of {', '.join(GEOMETRIES)}")
+        if geometry == "essential":
+            _check_intrinsics(K0, "K0")
+            _check_intrinsics(K1, "K1")
+        if batch_size < 1:
+            raise UserError(f"batch_size must be at least 1, got {batch_size}")
+        cache: dict[tuple[str, Any], LoadedImage] = {}
+
+        def get(image: Any) -> LoadedImage:  # an image used in several pairs is loaded once
+            is_path = isinstance(image, str | os.PathLike)
+            key = ("path", os.fspath(image)) if is_path else ("object", id(image))
+            if key not in cache:
+                cache[key] = self.load(image)
+            return cache[key]
+
+        loaded = [(get(a), get(b)) for a, b in pairs]
+        groups: dict[tuple[int, ...], list[int]] = {}
+        for k, (a, b) in enumerate(loaded):
+            groups.setdefault(_padded_key(a) + _padded_key(b), []).append(k)
+
+        results: list[MatchResult | None] = [None] * len(loaded)
+        for indexes in groups.values():
+            for start in range(0, len(indexes), batch_size):
+                chunk = indexes[start : start + batch_size]
+                for k, res in zip(
+                    chunk, self._forward([loaded[k] for k in chunk], return_intermediates), strict=True
+                ):
+                    if geometry is not None:
+                        res.geometry = geometry
+                        res.matrix, res.inliers, res.rotation, res.translation = estimate_geometry(
+                            res.keypoints0, res.keypoints1, geometry, K0, K1, ransac_threshold
+                        )
+                    results[k] = res
+        return [r for r in results if r is not None]
+
+    def _forward(
+        self, chunk: list[tuple[LoadedImage, LoadedImage]], with_intermediates: bool
+    ) -> list[MatchResult]:
+        import torch
+
+        batch: dict[str, torch.Tensor] = {}
+        for side in (0, 1):
+            images = [pair[side].image for pair in chunk]
+            hp = _round_up(max(im.shape[0] for im in images))
+            wp = _round_up(max(im.shape[1] for im in images))
+            tensor = np.zeros((len(images), 1, hp, wp), np.float32)
+            mask = np.zeros((len(images), hp, wp), bool)
+            for b, im in enumerate(images):
+                tensor[b, 0, : im.shape[0], : im.shape[1]] = im
+                mask[b, : im.shape[0], : im.shape[1]] = True
+            batch[f"image{side}"] = torch.from_numpy(tensor).to(self.device)
+            batch[f"mask{side}"] = torch.from_numpy(mask).to(self.device)
+        with torch.inference_mode():
+            out = self.model(batch, return_intermediates=with_intermediates)
+        b_ids = out["batch_indexes"].cpu().numpy()
+        kp0 = out["keypoints0"].float().cpu().numpy()
+        kp1 = out["keypoints1"].float().cpu().numpy()
+        conf = out["confidence"].float().cpu().numpy()
+        results = []
+        for b, (im0, im1) in enumerate(chunk):
+            sel = b_ids == b
+            # the model clamps to the batch tensor; clamp to this image (as an unpadded run would)
+            w1, h1 = im1.size
+            k1 = np.stack([kp1[sel, 0].clip(0, w1 - 1), kp1[sel, 1].clip(0, h1 - 1)], axis=-1)
+            inter = None
+            if with_intermediates:
+                inter = [
+                    {k: v[b].float().cpu().numpy() for k, v in block.items()}
+                    for block in out["intermediates"]
+                ]
+            results.append(
+                MatchResult(
+                    keypoints0=network_to_original(kp0[sel], im0.scale),
+                    keypoints1=network_to_original(k1, im1.scale),
+                    confidence=conf[sel].astype(np.float32),
+                    image_size0=im0.original_size,
+                    image_size1=im1.original_size,
+                    scale0=im0.scale,
+                    scale1=im1.scale,
+                    network_size0=im0.size,
+                    network_size1=im1.size,
+                    intermediates=inter,
+                )
+            )
+        return results
+
+
+def _round_up(n: int, multiple: int = PAD_MULTIPLE) -> int:
+    return int(math.ceil(n / multiple) * multiple)
+
+
+def _padded_key(image: LoadedImage) -> tuple[int, int]:
+    h, w = image.image.shape
+    return _round_up(h), _round_up(w)
+
+
+def match_pair(image0: Any, image1: Any, **kwargs: Any) -> MatchResult:
+    """Convenience: build a :class:`Matcher` with ``kwargs`` and match one pair."""
+    match_keys = {"geometry", "K0", "K1", "ransac_threshold", "return_intermediates"}
+    match_kwargs = {k: kwargs.pop(k) for k in list(kwargs) if k in match_keys}
+    return Matcher(**kwargs).match(image0, image1, **match_kwargs)

@@ -1,0 +1,166 @@
+"""``affineformer eval pose|homography``: the paper's evaluation protocols on several matchers."""
+
+from __future__ import annotations
+
+import argparse
+
+POSE_EPILOG = """\
+Every method goes through the same pairs, resizing and estimator; the table shows pose AUC@5/10/20
+(percent), epipolar precision at 5e-4 and 1e-4 (percent), mean matches, failed pairs and seconds per
+pair. --output DIR writes results.json (per-method metrics and per-pair errors; failed pairs have a
+null error) and error_recall.png.
+
+Benchmarks:
+  synthetic       rendered 3D scenes with exact pose (offline, fixed seed, held-out textures,
+                  graded viewpoint change); 300 pairs, --max-pairs defaults to 24
+  megadepth-1500  --data-root: MegaDepth test images; scene infos in DATA_ROOT/scene_info or --pairs
+  scannet-1500    --data-root: folder of scene*/ with test.npz and intrinsics.npz (or --pairs)
+
+Examples:
+  affineformer eval pose --benchmark synthetic --methods sift,orb,affineformer --weights none
+  affineformer eval pose --benchmark megadepth-1500 --data-root data/megadepth/test \\
+      --methods affineformer --variant full --output runs/md1500
+  affineformer eval pose --benchmark scannet-1500 --data-root data/scannet/test --estimator poselib
+"""
+
+HOMOGRAPHY_EPILOG = """\
+Homography by RANSAC (OpenCV findHomography, threshold 3 px, or PoseLib), mean error of the four
+image corners (corner pixel centres (0,0), (W-1,0), (W-1,H-1), (0,H-1)); the table shows the AUC at
+1/3/5/10 px (percent). HPatches: short side 480, 8 large sequences dropped, top 1000 matches by score.
+
+Benchmarks:
+  synthetic   graded random homographies of held-out texture collages (offline, fixed seed), or of
+              the photos in --data-root when given; 300 pairs, --max-pairs defaults to 24
+  hpatches    --data-root: folder of the sequences <seq>/1.ppm..6.ppm, H_1_2..H_1_6
+
+Examples:
+  affineformer eval homography --benchmark synthetic --methods sift,orb,xfeat
+  affineformer eval homography --benchmark hpatches --data-root data/hpatches-sequences-release \\
+      --methods affineformer,sift --output runs/hpatches
+"""
+
+
+def _add_common(p: argparse.ArgumentParser, benchmarks: tuple[str, ...]) -> None:
+    p.add_argument("--benchmark", required=True, choices=benchmarks)
+    p.add_argument("--data-root", default=None, help="dataset folder (see the benchmarks above)")
+    p.add_argument(
+        "--pairs", default=None, help="pair list: scene-info .npz/folder (MegaDepth), test.npz (ScanNet)"
+    )
+    p.add_argument(
+        "--methods",
+        default="affineformer,sift",
+        help="comma-separated: affineformer, sift, sift-mnn, orb, xfeat, disk+lightglue, "
+        "aliked+lightglue, loftr (default: %(default)s)",
+    )
+    p.add_argument("--variant", default="light", choices=("light", "full"), help="AffineFormer variant")
+    p.add_argument(
+        "--weights",
+        default="default",
+        help="AffineFormer weights: 'default' (shipped), 'none' (random), or a checkpoint path",
+    )
+    p.add_argument("--loftr-weights", default=None, help="kornia LoFTR checkpoint (enables method 'loftr')")
+    p.add_argument("--max-keypoints", type=int, default=None, help="keypoint budget of the sparse methods")
+    p.add_argument(
+        "--max-pairs",
+        type=int,
+        default=None,
+        help="evaluate this many pairs, evenly spread over the list (synthetic default: 24)",
+    )
+    p.add_argument(
+        "--estimator", default="opencv", choices=("opencv", "poselib"), help="RANSAC implementation"
+    )
+    p.add_argument("--top-k", type=int, default=None, help="keep the best K matches by score before RANSAC")
+    p.add_argument(
+        "--device", default=None, help="torch device of the learned methods (default: cuda if available)"
+    )
+    p.add_argument("--output", default=None, help="folder for results.json and error_recall.png")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "eval",
+        help="evaluate matchers on pose or homography benchmarks",
+        description="Evaluate matchers with the LoFTR-family protocols.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="Run 'affineformer eval pose --help' or 'affineformer eval homography --help'.",
+    )
+    sub = p.add_subparsers(dest="eval_task", metavar="TASK", required=True)
+    pose = sub.add_parser(
+        "pose",
+        help="relative pose AUC@5/10/20 (essential matrix)",
+        description="Relative pose evaluation.",
+        epilog=POSE_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    _add_common(pose, ("synthetic", "megadepth-1500", "scannet-1500"))
+    pose.add_argument("--cache-dir", default=None, help="synthetic: keep rendered pairs here for later runs")
+    pose.set_defaults(func=run, task="pose")
+    hom = sub.add_parser(
+        "homography",
+        help="homography corner-error AUC@1/3/5/10 px",
+        description="Homography evaluation.",
+        epilog=HOMOGRAPHY_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    _add_common(hom, ("synthetic", "hpatches"))
+    hom.set_defaults(func=run, task="homography", cache_dir=None)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..errors import UserError
+    from ..evaluation.benchmarks import SYNTHETIC_DEFAULT_MAX_PAIRS, build_benchmark
+    from ..evaluation.metrics import poselib_available
+    from ..evaluation.runner import EvalConfig, evaluate, format_table, save_results
+    from ..methods import METHOD_NAMES, build_method
+
+    names = [n.strip() for n in args.methods.split(",") if n.strip()]
+    if not names:
+        raise UserError("--methods is empty")
+    if len(set(names)) != len(names):
+        raise UserError(f"--methods lists a method twice: {args.methods}")
+    unknown = [n for n in names if n.lower() not in METHOD_NAMES]
+    if unknown:
+        raise UserError(f"unknown method {unknown[0]!r}; expected one of {', '.join(METHOD_NAMES)}")
+    if "loftr" in (n.lower() for n in names) and not args.loftr_weights:
+        raise UserError("the loftr method needs a checkpoint: --loftr-weights PATH")
+    if args.estimator == "poselib" and not poselib_available():
+        raise UserError("--estimator poselib needs PoseLib: pip install poselib")
+    if args.max_pairs is not None and args.max_pairs < 1:
+        raise UserError("--max-pairs must be at least 1")
+    if args.top_k is not None and args.top_k < 1:
+        raise UserError("--top-k must be at least 1")
+    max_pairs = args.max_pairs
+    if max_pairs is None and args.benchmark == "synthetic":
+        max_pairs = SYNTHETIC_DEFAULT_MAX_PAIRS
+    top_k = args.top_k
+    if top_k is None and args.benchmark == "hpatches":
+        top_k = 1000
+    bench = build_benchmark(
+        args.task, args.benchmark, args.data_root, max_pairs, pairs=args.pairs, cache_dir=args.cache_dir
+    )
+    if len(bench) == 0:
+        raise UserError(f"{args.benchmark}: no pairs found")
+    weights = None if str(args.weights).lower() == "none" else args.weights
+    options = {
+        "variant": args.variant,
+        "weights": weights,
+        "loftr_weights": args.loftr_weights,
+        "max_keypoints": args.max_keypoints,
+        "device": args.device,
+    }
+    methods = [build_method(n, **options) for n in names]
+    cfg = EvalConfig(estimator=args.estimator, top_k=top_k)
+    results = evaluate(bench, methods, cfg, progress=not args.quiet)
+    results["command"] = {
+        "methods": names,
+        "variant": args.variant,
+        "weights": args.weights,
+        "max_keypoints": args.max_keypoints,
+        "device": args.device,
+    }
+    print(format_table(results))
+    if args.output:
+        for path in save_results(results, args.output):
+            print(f"wrote {path}")
+    return 0

@@ -1,0 +1,129 @@
+"""``affineformer match``: match two images, save the matches (and optional figures)."""
+
+from __future__ import annotations
+
+import argparse
+
+EPILOG = """\
+examples:
+  affineformer match a.jpg b.jpg --output matches.npz
+  affineformer match a.jpg b.jpg --output m.npz --plot m.png --plot-affine affine.png
+  affineformer match a.jpg b.jpg --output m.npz --geometry homography --max-size 1024 --device cuda
+
+The .npz holds keypoints0, keypoints1 (K, 2) float32 pixels of the original images (centre of the
+top-left pixel at (0, 0)), confidence (K,), and with --geometry also inliers (K,) bool and matrix
+(3, 3) (H maps image 0 to image 1; F/E satisfy x1^T F x0 = 0). Exit status 2 on bad input.
+"""
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "match",
+        help="match two images",
+        description="Match two images with AffineFormer and save the matches as .npz.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("image0", metavar="IMG0", help="first image file")
+    p.add_argument("image1", metavar="IMG1", help="second image file")
+    p.add_argument("-o", "--output", required=True, help="output .npz file (its folder must exist)")
+    p.add_argument("--plot", metavar="PNG", help="also save a side-by-side figure of the matches")
+    p.add_argument(
+        "--plot-affine", metavar="PNG", help="also save the affine target patches and fusion-score heat maps"
+    )
+    add_matcher_arguments(p)
+    p.add_argument(
+        "--geometry",
+        choices=("homography", "fundamental"),
+        help="fit a model with OpenCV RANSAC and save the inlier mask",
+    )
+    p.add_argument(
+        "--ransac-threshold",
+        type=float,
+        metavar="PX",
+        help="RANSAC inlier threshold in pixels (default 3 for homography, 1 for fundamental)",
+    )
+    p.set_defaults(func=run)
+
+
+def add_matcher_arguments(p: argparse.ArgumentParser) -> None:
+    """Options shared by ``match`` and ``reconstruct``."""
+    p.add_argument("--variant", choices=("light", "full"), default="light", help="model size (default light)")
+    p.add_argument(
+        "--weights",
+        default="default",
+        help="'default' (shipped weights), 'none' (random init) or a weights file path",
+    )
+    p.add_argument(
+        "--max-size",
+        type=int,
+        metavar="PX",
+        help="longest image side seen by the network (default 1600; 0 = never resize)",
+    )
+    p.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:N or mps (default auto)")
+    p.add_argument("--threshold", type=float, help="coarse match score threshold (default 0.2)")
+
+
+def weights_arg(value: str) -> str | None:
+    return None if value.lower() == "none" else value
+
+
+def build_matcher(args: argparse.Namespace):
+    """A :class:`~affineformer.api.Matcher` from the shared options; model warnings become one-line notes."""
+    import sys
+    import warnings
+
+    from ..api import Matcher
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        matcher = Matcher(
+            variant=args.variant,
+            weights=weights_arg(args.weights),
+            device=args.device,
+            max_size=args.max_size,
+            threshold=args.threshold,
+        )
+    for w in caught:
+        print(f"warning: {str(w.message).splitlines()[0]}", file=sys.stderr)
+    return matcher
+
+
+def run(args: argparse.Namespace) -> int:
+    import time
+
+    from ..errors import UserError
+    from ..io import check_output_path, read_image_file
+
+    # Cheap checks first: never run the model to then fail on an output path.
+    check_output_path(args.output)
+    plots = [p for p in (args.plot, args.plot_affine) if p]
+    if plots:
+        from ..viz import check_figure_path
+
+        for p in plots:
+            check_figure_path(p)
+    if args.ransac_threshold is not None and not args.ransac_threshold > 0:
+        raise UserError(f"--ransac-threshold must be positive, got {args.ransac_threshold}")
+    images = [read_image_file(args.image0), read_image_file(args.image1)]
+
+    matcher = build_matcher(args)
+    start = time.perf_counter()
+    loaded = [matcher.load(im, name) for im, name in zip(images, (args.image0, args.image1), strict=True)]
+    result = matcher.match(
+        *loaded,
+        geometry=args.geometry,
+        ransac_threshold=args.ransac_threshold,
+        return_intermediates=bool(args.plot_affine),
+    )
+    elapsed = time.perf_counter() - start
+    result.save(args.output)
+    if args.plot or args.plot_affine:
+        from ..viz import plot_affine, plot_matches
+
+        if args.plot:
+            plot_matches(images[0], images[1], result, args.plot)
+        if args.plot_affine:
+            plot_affine(images[0], images[1], result, args.plot_affine)
+    print(f"{result.summary()} in {elapsed:.2f} s on {matcher.device.type} -> {args.output}")
+    return 0

@@ -1,0 +1,182 @@
+"""``affineformer reconstruct``: match image pairs, build a COLMAP database and run incremental SfM."""
+
+from __future__ import annotations
+
+import argparse
+
+EPILOG = """\
+examples:
+  affineformer reconstruct images/ out/                        # exhaustive pairs, then mapping
+  affineformer reconstruct images/ out/ --pairs sequential:5   # video: each frame with the next 5
+  affineformer reconstruct images/ out/ --pairs pairs.txt      # your own "name0 name1" lines
+
+  # split the matching over 4 jobs (same options everywhere), then merge and map:
+  affineformer reconstruct images/ out/ --shard 0/4   (... 1/4, 2/4, 3/4)
+  affineformer reconstruct images/ out/ --merge
+
+Per-pair matches are cached in OUTPUT_DIR/matches/, so an interrupted run resumes where it stopped.
+Writes OUTPUT_DIR/database.db (COLMAP) and OUTPUT_DIR/sparse/0 (the largest model; sparse/1, ...
+for the others). Needs pycolmap (pip install 'affineformer[sfm]').
+"""
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    from .match import add_matcher_arguments
+
+    p = subparsers.add_parser(
+        "reconstruct",
+        help="structure from motion: match pairs, COLMAP database, incremental mapping",
+        description="Match image pairs with AffineFormer and reconstruct the scene with COLMAP (pycolmap).",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("images", metavar="IMAGES_DIR", help="folder of images (searched recursively)")
+    p.add_argument("output", metavar="OUTPUT_DIR", help="output folder (created if missing)")
+    p.add_argument(
+        "--pairs",
+        default="exhaustive",
+        help="exhaustive (default), sequential, sequential:N, or a text file of 'name0 name1' lines",
+    )
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument(
+        "--shard", metavar="I/N", help="only match every N-th pair starting at I (0-based); no mapping"
+    )
+    mode.add_argument(
+        "--merge", action="store_true", help="only merge the cached matches of all shards and map"
+    )
+    p.add_argument(
+        "--camera-mode",
+        choices=("auto", "single", "per_image", "per_folder"),
+        default="auto",
+        help="how images share camera intrinsics (COLMAP's camera mode, default auto)",
+    )
+    p.add_argument(
+        "--quantum",
+        type=float,
+        default=1.0,
+        metavar="PX",
+        help="keypoints of different pairs closer than this merge into one (default 1 px)",
+    )
+    p.add_argument(
+        "--min-matches", type=int, default=15, help="pairs with fewer matches are ignored (default 15)"
+    )
+    add_matcher_arguments(p)
+    p.add_argument("--quiet", action="store_true", help="no progress bar and no COLMAP log")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import sys
+    from pathlib import Path
+
+    from ..errors import UserError
+    from ..sfm import list_images, make_pairs, parse_shard, shard_pairs
+    from ..sfm.pipeline import match_pairs, reconstruct_from_cache
+
+    if args.quantum <= 0:
+        raise UserError(f"--quantum must be positive, got {args.quantum}")
+    if args.min_matches < 1:
+        raise UserError(f"--min-matches must be at least 1, got {args.min_matches}")
+    images, output = Path(args.images), Path(args.output)
+    names = list_images(images)
+    pairs = make_pairs(names, args.pairs)
+    if output.exists() and not output.is_dir():
+        raise UserError(f"output is a file, expected a folder: {output}")
+    if not output.parent.is_dir():
+        raise UserError(f"parent of the output folder does not exist: {output.parent}")
+    output.mkdir(exist_ok=True)
+    settings = matcher_settings(args)
+    cache = output / "matches"
+
+    if not args.merge:
+        todo = shard_pairs(pairs, *parse_shard(args.shard)) if args.shard else pairs
+        match_fn = PairMatcher(args, images)
+        new, cached = match_pairs(todo, match_fn, cache, settings, progress=not args.quiet)
+        where = f"shard {args.shard}: " if args.shard else ""
+        print(f"{where}matched {new} pair(s), {cached} already cached ({len(todo)} of {len(pairs)} pairs)")
+        if args.shard:
+            print("when all shards are done, run the same command with --merge instead of --shard")
+            return 0
+
+    with colmap_log(verbose=not args.quiet):
+        merged, verified, summary = reconstruct_from_cache(
+            pairs,
+            images,
+            output,
+            settings,
+            camera_mode=args.camera_mode,
+            quantum=args.quantum,
+            min_matches=args.min_matches,
+        )
+    n_kp = sum(len(k) for k in merged.keypoints.values())
+    print(
+        f"{len(merged.keypoints)} images, {n_kp} merged keypoints, {len(merged.matches)} matched pairs, "
+        f"{verified} verified"
+    )
+    if summary.num_registered == 0:
+        print("reconstruction failed: COLMAP could not register any image pair", file=sys.stderr)
+        return 1
+    print(f"{summary}; model in {summary.path}")
+    return 0
+
+
+def matcher_settings(args: argparse.Namespace) -> str:
+    """The options that change the matches (the cache key); the device is deliberately not one."""
+    import json
+    import os
+
+    weights = args.weights
+    if weights.lower() not in ("default", "none"):
+        try:
+            st = os.stat(weights)
+            weights = f"{os.path.abspath(weights)}:{st.st_size}:{int(st.st_mtime)}"
+        except OSError:
+            pass  # the Matcher reports the missing file
+    return json.dumps(
+        {"variant": args.variant, "weights": weights, "max_size": args.max_size, "threshold": args.threshold},
+        sort_keys=True,
+    )
+
+
+class PairMatcher:
+    """``(name0, name1) -> (keypoints0, keypoints1, confidence)``; builds the model on first use and keeps
+    the most recently used images loaded."""
+
+    def __init__(self, args: argparse.Namespace, image_dir, keep: int = 16) -> None:
+        self.args, self.image_dir, self.keep = args, image_dir, keep
+        self.matcher = None
+        self.images: dict = {}
+
+    def _image(self, name: str):
+        if name not in self.images:
+            if len(self.images) >= self.keep:
+                self.images.pop(next(iter(self.images)))
+            self.images[name] = self.matcher.load(self.image_dir / name, name)
+        return self.images[name]
+
+    def __call__(self, name0: str, name1: str):
+        if self.matcher is None:
+            from .match import build_matcher
+
+            self.matcher = build_matcher(self.args)
+        result = self.matcher.match(self._image(name0), self._image(name1))
+        return result.keypoints0, result.keypoints1, result.confidence
+
+
+def colmap_log(verbose: bool):
+    """Context manager: COLMAP's log at INFO when ``verbose``, else errors only; restored afterwards."""
+    import contextlib
+
+    from ..sfm.database import import_pycolmap
+
+    @contextlib.contextmanager
+    def manager():
+        pycolmap = import_pycolmap()
+        before = pycolmap.logging.minloglevel
+        pycolmap.logging.minloglevel = 0 if verbose else 2
+        try:
+            yield
+        finally:
+            pycolmap.logging.minloglevel = before
+
+    return manager()

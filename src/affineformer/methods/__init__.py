@@ -1,0 +1,66 @@
+"""Matchers compared by the evaluation, behind one interface (:mod:`affineformer.methods.base`).
+
+``build_method(name, **options)`` returns an object with ``name`` and
+``match(image0, image1) -> (kpts0 (K, 2), kpts1 (K, 2), scores (K,))`` in pixels of the given
+grayscale images. Names: see :data:`METHOD_NAMES`. Options (all optional): ``variant``,
+``weights`` (affineformer), ``loftr_weights`` (loftr, required), ``max_keypoints``, ``device``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from ..errors import UserError
+from .base import MatchResult, Method
+
+METHOD_NAMES = (
+    "affineformer",
+    "sift",
+    "sift-mnn",
+    "orb",
+    "xfeat",
+    "disk+lightglue",
+    "aliked+lightglue",
+    "loftr",
+)
+
+__all__ = ["METHOD_NAMES", "MatchResult", "Method", "build_method"]
+
+
+def build_method(name: str, **options: Any) -> Method:
+    """Build the matcher ``name`` (one of :data:`METHOD_NAMES`); UserError for unknown names or
+    missing optional packages. Unknown options are ignored, so one option dict serves all."""
+    key = name.strip().lower()
+    device = options.get("device")
+    max_kp = options.get("max_keypoints")
+    if key == "sift":
+        from .classical import SIFTMatcher
+
+        return SIFTMatcher(ratio=options.get("ratio", 0.8), max_keypoints=max_kp or 0)
+    if key == "sift-mnn":
+        from .classical import SIFTMatcher
+
+        return SIFTMatcher(mutual=True, max_keypoints=max_kp or 0)
+    if key == "orb":
+        from .classical import ORBMatcher
+
+        return ORBMatcher(max_keypoints=max_kp or 5000)
+    if key == "affineformer":
+        from .affineformer import AffineFormerMatcher
+
+        return AffineFormerMatcher(options.get("variant", "light"), options.get("weights", "default"), device)
+    if key == "xfeat":
+        from .learned import XFeatMatcher
+
+        return XFeatMatcher(max_keypoints=max_kp or 4096, device=device)
+    if key in ("disk+lightglue", "aliked+lightglue"):
+        from .learned import MAX_KEYPOINTS, LightGlueMatcher
+
+        return LightGlueMatcher(key.split("+")[0], max_keypoints=max_kp or MAX_KEYPOINTS, device=device)
+    if key == "loftr":
+        from .learned import KorniaLoFTRMatcher
+
+        if not options.get("loftr_weights"):
+            raise UserError("the loftr method needs a checkpoint: --loftr-weights PATH")
+        return KorniaLoFTRMatcher(options["loftr_weights"], device=device)
+    raise UserError(f"unknown method {name!r}; expected one of {', '.join(METHOD_NAMES)}")

@@ -1,0 +1,42 @@
+"""The AffineFormer matcher itself, through :func:`affineformer.model.build_model`."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import UserError
+from .base import MatchResult, as_result, to_float
+
+
+class AffineFormerMatcher:
+    """AffineFormer (``variant`` "light" or "full"; ``weights`` "default", None for random
+    initialisation, or a checkpoint path) on one image pair at the given resolution.
+
+    The model pads each image bottom-right to a multiple of 32 itself; its keypoints are in pixels
+    of the given images.
+    """
+
+    name = "affineformer"
+
+    def __init__(
+        self, variant: str = "light", weights: str | None = "default", device: str | None = None
+    ) -> None:
+        import torch
+
+        try:
+            from ..model import build_model
+        except ImportError as exc:
+            raise UserError(f"the AffineFormer model cannot be imported: {exc}") from exc
+        self.device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+        self.model = build_model(variant, weights=weights).eval().to(self.device)
+        self.variant, self.weights = variant, weights
+
+    def match(self, image0: np.ndarray, image1: np.ndarray) -> MatchResult:
+        import torch
+
+        def t(img: np.ndarray) -> torch.Tensor:
+            return torch.from_numpy(np.ascontiguousarray(to_float(img)))[None, None].to(self.device)
+
+        with torch.inference_mode():
+            out = self.model({"image0": t(image0), "image1": t(image1)})
+        return as_result(out["keypoints0"], out["keypoints1"], out["confidence"])

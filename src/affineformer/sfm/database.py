@@ -1,0 +1,173 @@
+"""Write merged matches to a COLMAP database, verify them and run incremental mapping (pycolmap).
+
+Coordinates: affineformer keypoints put the centre of the top-left pixel at ``(0, 0)``; COLMAP puts
+the image corner there (pixel centre at ``(0.5, 0.5)``), so ``+0.5`` is added when writing.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import UserError
+from ..io import unique_temp_path
+from .merge import MergedMatches
+
+#: Offset from affineformer's pixel convention to COLMAP's.
+COLMAP_OFFSET = 0.5
+
+CAMERA_MODES = ("auto", "single", "per_image", "per_folder")
+
+
+def import_pycolmap() -> Any:
+    """Import pycolmap safely.
+
+    pycolmap's extension module exports its own zlib symbols; when it is loaded before the system
+    zlib, later PNG writes by OpenCV or matplotlib crash the process. Loading zlib and OpenCV first
+    avoids that.
+    """
+    import zlib  # noqa: F401
+
+    import cv2  # noqa: F401
+
+    try:
+        import pycolmap
+    except ImportError:
+        raise UserError("reconstruction needs pycolmap: pip install 'affineformer[sfm]'") from None
+    return pycolmap
+
+
+@dataclass(frozen=True)
+class ReconstructionSummary:
+    """What the mapper produced (the largest model)."""
+
+    num_images: int
+    num_registered: int
+    num_points3D: int
+    mean_reprojection_error: float
+    num_models: int
+    path: Path | None
+
+    def __str__(self) -> str:
+        return (
+            f"registered {self.num_registered}/{self.num_images} images, {self.num_points3D} 3D points, "
+            f"mean reprojection error {self.mean_reprojection_error:.3f} px"
+            + (f", {self.num_models} models" if self.num_models > 1 else "")
+        )
+
+
+def write_database(
+    database_path: str | Path,
+    image_dir: str | Path,
+    merged: MergedMatches,
+    camera_mode: str = "auto",
+) -> dict[str, int]:
+    """Create a fresh COLMAP database with cameras, images, keypoints and raw matches.
+
+    Cameras come from ``pycolmap.import_images`` (EXIF focal length when present, else COLMAP's
+    prior). Only images that have keypoints are imported. The file appears atomically.
+
+    Returns:
+        image name -> COLMAP image id.
+    """
+    pycolmap = import_pycolmap()
+    if camera_mode not in CAMERA_MODES:
+        raise UserError(f"unknown camera mode {camera_mode!r}; choose one of {', '.join(CAMERA_MODES)}")
+    database_path = Path(database_path)
+    names = sorted(merged.keypoints)
+    tmp = str(unique_temp_path(database_path))  # COLMAP creates the file itself
+    try:
+        pycolmap.Database.open(tmp).close()
+        mode = getattr(pycolmap.CameraMode, camera_mode.upper())
+        pycolmap.import_images(tmp, str(image_dir), mode, names)
+        db = pycolmap.Database.open(tmp)
+        try:
+            ids = {image.name: image.image_id for image in db.read_all_images()}
+            missing = sorted(set(names) - set(ids))
+            if missing:
+                raise UserError(f"COLMAP could not import {len(missing)} image(s), e.g. {missing[0]}")
+            for name in names:
+                kp = merged.keypoints[name].astype(np.float32) + COLMAP_OFFSET
+                db.write_keypoints(ids[name], np.ascontiguousarray(kp, dtype=np.float32))
+            for (name0, name1), m in merged.matches.items():
+                db.write_matches(ids[name0], ids[name1], np.ascontiguousarray(m, dtype=np.uint32))
+        finally:
+            db.close()
+        os.replace(tmp, database_path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return ids
+
+
+def verify_matches(database_path: str | Path, max_error: float = 4.0, min_inliers: int = 15) -> int:
+    """Run pycolmap's geometric verification on all matched pairs; returns the verified pair count."""
+    pycolmap = import_pycolmap()
+    options = pycolmap.TwoViewGeometryOptions()
+    options.ransac.max_error = float(max_error)
+    options.min_num_inliers = int(min_inliers)
+    options.ransac.random_seed = 0
+    pycolmap.geometric_verification(str(database_path), two_view_geometry_options=options)
+    db = pycolmap.Database.open(str(database_path))
+    try:
+        return int(db.num_verified_image_pairs())
+    finally:
+        db.close()
+
+
+def run_mapping(
+    database_path: str | Path,
+    image_dir: str | Path,
+    output_dir: str | Path,
+    min_model_size: int | None = None,
+) -> ReconstructionSummary:
+    """Incremental mapping; models are written to ``output_dir/0``, ``1``, ... (largest first).
+
+    ``min_model_size`` defaults to ``min(10, number of images)`` so that small scenes still count.
+    """
+    pycolmap = import_pycolmap()
+    database_path, output_dir = Path(database_path), Path(output_dir)
+    db = pycolmap.Database.open(str(database_path))
+    try:
+        num_images = int(db.num_images())
+    finally:
+        db.close()
+    options = pycolmap.IncrementalPipelineOptions()
+    options.min_model_size = int(min_model_size or max(2, min(10, num_images)))
+    options.random_seed = 0
+    options.mapper.random_seed = 0
+    options.triangulation.random_seed = 0
+
+    output_dir.parent.mkdir(parents=True, exist_ok=True)
+    work = unique_temp_path(output_dir)
+    work.mkdir()
+    try:
+        models = pycolmap.incremental_mapping(str(database_path), str(image_dir), str(work), options)
+        ranked = sorted(models.values(), key=lambda r: (r.num_reg_images(), r.num_points3D()), reverse=True)
+        staged = work / "models"
+        staged.mkdir()
+        for k, rec in enumerate(ranked):
+            (staged / str(k)).mkdir()
+            rec.write(str(staged / str(k)))
+        if output_dir.exists():
+            shutil.rmtree(output_dir)
+        os.replace(staged, output_dir)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+    if not ranked:
+        return ReconstructionSummary(num_images, 0, 0, float("nan"), 0, None)
+    best = ranked[0]
+    return ReconstructionSummary(
+        num_images=num_images,
+        num_registered=int(best.num_reg_images()),
+        num_points3D=int(best.num_points3D()),
+        mean_reprojection_error=float(best.compute_mean_reprojection_error()),
+        num_models=len(ranked),
+        path=output_dir / "0",
+    )

@@ -1,0 +1,116 @@
+"""Merge the per-pair keypoints of a semi-dense matcher into one keypoint set per image.
+
+A detector-free matcher gives different keypoints in every pair, but COLMAP needs one keypoint list
+per image and matches as index pairs into those lists. As for LoFTR in hloc, keypoints are quantised
+(rounded to a grid of ``quantum`` pixels) so that the same image location found in several pairs
+becomes one keypoint, and hence one track across pairs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import numpy as np
+
+Pair = tuple[str, str]
+
+
+@dataclass
+class PairMatches:
+    """Matches of one pair in original-image pixels (pixel-centre convention)."""
+
+    name0: str
+    name1: str
+    keypoints0: np.ndarray  # (K, 2)
+    keypoints1: np.ndarray  # (K, 2)
+    confidence: np.ndarray  # (K,)
+
+
+@dataclass
+class MergedMatches:
+    """One keypoint list per image and index matches per pair.
+
+    Attributes:
+        keypoints: image name -> ``(N, 2)`` float32 pixels: the mean of the raw keypoints that fell
+            into the same quantisation cell (pixel-centre convention, not COLMAP's).
+        matches: pair -> ``(M, 2)`` int64 indices into ``keypoints[name0]`` and ``keypoints[name1]``,
+            one-to-one within the pair.
+        scores: pair -> ``(M,)`` float32 confidence of each kept match.
+    """
+
+    keypoints: dict[str, np.ndarray]
+    matches: dict[Pair, np.ndarray]
+    scores: dict[Pair, np.ndarray]
+
+
+def quantize_keypoints(points: np.ndarray, quantum: float) -> tuple[np.ndarray, np.ndarray]:
+    """Group points by the ``quantum``-pixel cell they round to.
+
+    Returns:
+        merged: ``(N, 2)`` float32 mean position of each group, groups sorted by cell (y, then x).
+        index: ``(len(points),)`` int64 group of each input point.
+    """
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    if len(points) == 0:
+        return np.zeros((0, 2), np.float32), np.zeros(0, np.int64)
+    cells = np.round(points / quantum).astype(np.int64)
+    _, index = np.unique(cells[:, ::-1], axis=0, return_inverse=True)
+    index = index.reshape(-1)
+    count = np.bincount(index)
+    merged = np.stack([np.bincount(index, points[:, k]) for k in range(2)], axis=1) / count[:, None]
+    return merged.astype(np.float32), index.astype(np.int64)
+
+
+def one_to_one(idx0: np.ndarray, idx1: np.ndarray, confidence: np.ndarray) -> np.ndarray:
+    """Indices of the matches kept so that no keypoint is used twice: for each keypoint of image 0,
+    then of image 1, the most confident match survives (ties: the earlier match). Sorted ascending."""
+    order = np.argsort(-np.asarray(confidence), kind="stable")
+    _, first0 = np.unique(idx0[order], return_index=True)
+    keep = order[np.sort(first0)]  # still in confidence order
+    _, first1 = np.unique(idx1[keep], return_index=True)
+    return np.sort(keep[first1])
+
+
+def merge_matches(pairs: Iterable[PairMatches], quantum: float = 1.0) -> MergedMatches:
+    """Merge per-pair keypoints per image, deduplicate and remap the match indices.
+
+    Args:
+        pairs: the per-pair matches; a pair given twice (in either order) is an error.
+        quantum: quantisation cell in pixels (1.0 rounds to whole pixels).
+    """
+    if quantum <= 0:
+        raise ValueError("quantum must be positive")
+    pairs = list(pairs)
+    seen: set[frozenset[str]] = set()
+    raw: dict[str, list[np.ndarray]] = {}
+    slices: list[tuple[slice, slice]] = []
+    sizes: dict[str, int] = {}
+    for pm in pairs:
+        key = frozenset((pm.name0, pm.name1))
+        if pm.name0 == pm.name1 or key in seen:
+            raise ValueError(f"pair ({pm.name0}, {pm.name1}) is repeated or pairs an image with itself")
+        seen.add(key)
+        ranges = []
+        for name, kp in ((pm.name0, pm.keypoints0), (pm.name1, pm.keypoints1)):
+            kp = np.asarray(kp, dtype=np.float64).reshape(-1, 2)
+            start = sizes.get(name, 0)
+            raw.setdefault(name, []).append(kp)
+            sizes[name] = start + len(kp)
+            ranges.append(slice(start, start + len(kp)))
+        slices.append((ranges[0], ranges[1]))
+
+    keypoints: dict[str, np.ndarray] = {}
+    index: dict[str, np.ndarray] = {}
+    for name in sorted(raw):
+        keypoints[name], index[name] = quantize_keypoints(np.concatenate(raw[name]), quantum)
+
+    matches: dict[Pair, np.ndarray] = {}
+    scores: dict[Pair, np.ndarray] = {}
+    for pm, (s0, s1) in zip(pairs, slices, strict=True):
+        i0, i1 = index[pm.name0][s0], index[pm.name1][s1]
+        conf = np.asarray(pm.confidence, dtype=np.float32).reshape(-1)
+        keep = one_to_one(i0, i1, conf)
+        matches[(pm.name0, pm.name1)] = np.stack([i0[keep], i1[keep]], axis=1).astype(np.int64)
+        scores[(pm.name0, pm.name1)] = conf[keep]
+    return MergedMatches(keypoints=keypoints, matches=matches, scores=scores)

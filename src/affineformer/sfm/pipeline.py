@@ -1,0 +1,154 @@
+"""Resumable pair matching with a per-pair cache, then merge -> database -> verification -> mapping.
+
+Layout of the output folder::
+
+    OUTPUT_DIR/
+      matches/<key>.npz   one file per pair (keypoints0, keypoints1, confidence, names, settings)
+      pairs.txt           the pairs of the last full run, one "name0 name1" per line
+      database.db         COLMAP database (cameras, images, keypoints, matches, verified geometry)
+      sparse/0, 1, ...    COLMAP models, the largest first
+
+A cache file's key hashes the two image names and the matcher settings, so changing the model,
+weights, size or threshold never reuses stale matches. Files appear atomically: an interrupted run
+leaves only complete cache files and resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from ..errors import UserError
+from ..io import atomic_output
+from .merge import MergedMatches, PairMatches, merge_matches
+
+if TYPE_CHECKING:
+    from .database import ReconstructionSummary
+
+logger = logging.getLogger(__name__)
+
+Pair = tuple[str, str]
+#: ``match_fn(name0, name1) -> (keypoints0, keypoints1, confidence)`` in original-image pixels.
+MatchFn = Callable[[str, str], tuple[np.ndarray, np.ndarray, np.ndarray]]
+
+
+def cache_path(cache_dir: Path, pair: Pair, settings: str) -> Path:
+    """Cache file of ``pair`` under the matcher ``settings`` (a JSON string)."""
+    digest = hashlib.sha1(json.dumps([pair[0], pair[1], settings]).encode()).hexdigest()[:20]
+    return cache_dir / f"{digest}.npz"
+
+
+def save_pair(
+    path: Path, pair: Pair, settings: str, kp0: np.ndarray, kp1: np.ndarray, conf: np.ndarray
+) -> None:
+    """Write one pair's matches atomically."""
+    with atomic_output(path) as tmp, open(tmp, "wb") as f:
+        np.savez(
+            f,
+            name0=np.array(pair[0]),
+            name1=np.array(pair[1]),
+            settings=np.array(settings),
+            keypoints0=np.asarray(kp0, np.float32).reshape(-1, 2),
+            keypoints1=np.asarray(kp1, np.float32).reshape(-1, 2),
+            confidence=np.asarray(conf, np.float32).reshape(-1),
+        )
+
+
+def load_pair(path: Path, pair: Pair, settings: str) -> PairMatches | None:
+    """Read a cache file; ``None`` if it is absent, unreadable or belongs to another pair/settings."""
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if (str(z["name0"]), str(z["name1"]), str(z["settings"])) != (pair[0], pair[1], settings):
+                return None
+            return PairMatches(pair[0], pair[1], z["keypoints0"], z["keypoints1"], z["confidence"])
+    except (OSError, ValueError, KeyError) as exc:
+        logger.warning("ignoring unreadable cache file %s (%s)", path, exc)
+        return None
+
+
+def match_pairs(
+    pairs: Sequence[Pair],
+    match_fn: MatchFn,
+    cache_dir: str | Path,
+    settings: str,
+    progress: bool = True,
+) -> tuple[int, int]:
+    """Match every pair not yet cached; returns ``(newly matched, already cached)``."""
+    from tqdm import tqdm
+
+    cache_dir = Path(cache_dir)
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    todo = [p for p in pairs if load_pair(cache_path(cache_dir, p, settings), p, settings) is None]
+    for pair in tqdm(todo, desc="matching", unit="pair", disable=not progress or not todo):
+        kp0, kp1, conf = match_fn(*pair)
+        save_pair(cache_path(cache_dir, pair, settings), pair, settings, kp0, kp1, conf)
+    return len(todo), len(pairs) - len(todo)
+
+
+def load_all(pairs: Iterable[Pair], cache_dir: str | Path, settings: str) -> list[PairMatches]:
+    """Load every pair's cache; UserError naming how many are missing."""
+    cache_dir = Path(cache_dir)
+    loaded: list[PairMatches] = []
+    missing: list[Pair] = []
+    for p in pairs:
+        pm = load_pair(cache_path(cache_dir, p, settings), p, settings)
+        if pm is None:
+            missing.append(p)
+        else:
+            loaded.append(pm)
+    if missing:
+        raise UserError(
+            f"{len(missing)} pair(s) not matched yet (e.g. {missing[0][0]} {missing[0][1]}); run the missing "
+            "shards or run without --merge, with the same matcher options"
+        )
+    return loaded
+
+
+def write_pairs_file(path: Path, pairs: Sequence[Pair]) -> None:
+    with atomic_output(path) as tmp:
+        tmp.write_text("".join(f"{a} {b}\n" for a, b in pairs))
+
+
+def reconstruct_from_cache(
+    pairs: Sequence[Pair],
+    image_dir: str | Path,
+    output_dir: str | Path,
+    settings: str,
+    camera_mode: str = "auto",
+    quantum: float = 1.0,
+    min_matches: int = 15,
+) -> tuple[MergedMatches, int, ReconstructionSummary]:
+    """Merge the cached pairs with at least ``min_matches``, write and verify the database, map.
+
+    Returns:
+        (MergedMatches, number of verified pairs, ReconstructionSummary).
+    """
+    from .database import run_mapping, verify_matches, write_database  # imports pycolmap
+
+    output_dir = Path(output_dir)
+    cached = load_all(pairs, output_dir / "matches", settings)
+    loaded = [pm for pm in cached if len(pm.confidence) >= min_matches]
+    merged = merge_matches(loaded, quantum=quantum)
+    keep = {k: v for k, v in merged.matches.items() if len(v) >= min_matches}  # after one-to-one
+    used = {n for pair in keep for n in pair}
+    merged = MergedMatches(
+        keypoints={n: kp for n, kp in merged.keypoints.items() if n in used},
+        matches=keep,
+        scores={k: merged.scores[k] for k in keep},
+    )
+    if len(used) < 2:
+        raise UserError(f"no image pair has {min_matches} or more matches; nothing to reconstruct")
+    write_pairs_file(output_dir / "pairs.txt", pairs)
+    database = output_dir / "database.db"
+    write_database(database, image_dir, merged, camera_mode=camera_mode)
+    verified = verify_matches(database, min_inliers=min_matches)
+    summary = run_mapping(database, image_dir, output_dir / "sparse")
+    return merged, verified, summary

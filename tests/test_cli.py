@@ -1,0 +1,195 @@
+"""The ``match`` and ``reconstruct`` commands: exit codes, one-line errors, no partial files."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from affineformer.cli import main
+
+# seeded random weights, every mutual nearest neighbour kept: fast and repeatable
+FAST = ["--weights", "none", "--threshold", "0", "--device", "cpu"]
+
+
+def texture(h: int, w: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    img = np.zeros((h, w), np.float32)
+    for s in (2, 4, 8, 16, 32):
+        img += cv2.resize(rng.random((max(2, h // s), max(2, w // s))).astype(np.float32), (w, h))
+    img = (img - img.min()) / (img.max() - img.min())
+    return (img * 255).astype(np.uint8)
+
+
+@pytest.fixture
+def images(tmp_path):
+    img0 = texture(96, 128, 0)
+    H = np.array([[1.0, 0.02, 3.0], [-0.02, 1.0, -2.0], [0, 0, 1]])
+    img1 = cv2.warpPerspective(img0, H, (128, 96))
+    cv2.imwrite(str(tmp_path / "a.png"), img0)
+    cv2.imwrite(str(tmp_path / "b.jpg"), img1)
+    return tmp_path / "a.png", tmp_path / "b.jpg"
+
+
+def assert_one_line_error(capsys, *needles: str) -> None:
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1, err
+    assert lines[0].startswith("error: ") and "Traceback" not in err
+    for needle in needles:
+        assert needle in lines[0]
+
+
+def run_match(a, b, out, *extra) -> int:
+    return main(["match", str(a), str(b), "--output", str(out), *FAST, *extra])
+
+
+def test_bad_inputs_exit_2_without_output(tmp_path, images, capsys):
+    a, b = images
+    out = tmp_path / "m.npz"
+    (tmp_path / "notes.png").write_text("not an image at all")
+    ok, buf = cv2.imencode(".jpg", texture(96, 128, 1))
+    (tmp_path / "cut.jpg").write_bytes(buf.tobytes()[: len(buf) // 3])
+    cv2.imwrite(str(tmp_path / "tiny.png"), np.zeros((6, 40), np.uint8))
+    cases = [
+        ([tmp_path / "missing.png", b], ("missing.png", "not found")),
+        ([tmp_path / "notes.png", b], ("notes.png",)),
+        ([a, tmp_path / "cut.jpg"], ("cut.jpg",)),
+        ([a, tmp_path / "tiny.png"], ("tiny.png", "40x6")),
+    ]
+    for (x, y), needles in cases:
+        assert run_match(x, y, out) == 2
+        assert_one_line_error(capsys, *needles)
+    assert run_match(a, b, tmp_path / "nowhere" / "m.npz") == 2
+    assert_one_line_error(capsys, "output folder does not exist")
+    assert run_match(a, b, out, "--plot", str(tmp_path / "m.xyz")) == 2
+    assert_one_line_error(capsys, "m.xyz")
+    assert run_match(a, b, out, "--device", "nonsense") == 2
+    assert_one_line_error(capsys, "nonsense")
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "a.png",
+        "b.jpg",
+        "cut.jpg",
+        "notes.png",
+        "tiny.png",
+    ]
+
+
+def test_corrupt_weights_file(tmp_path, images, capsys):
+    a, b = images
+    weights = tmp_path / "broken.safetensors"
+    weights.write_bytes(b"\x00\x01garbage" * 50)
+    out = tmp_path / "m.npz"
+    assert main(["match", str(a), str(b), "--output", str(out), "--weights", str(weights)]) == 2
+    assert_one_line_error(capsys, "broken.safetensors")
+    assert not out.exists()
+    assert main(["match", str(a), str(b), "--output", str(out), "--weights", str(tmp_path / "none.pt")]) == 2
+    assert_one_line_error(capsys, "none.pt")
+
+
+def test_16bit_and_rgba_accepted_and_repeatable(tmp_path, images, capsys):
+    a, _ = images
+    base = cv2.imread(str(a), cv2.IMREAD_GRAYSCALE)
+    cv2.imwrite(str(tmp_path / "g16.png"), base.astype(np.uint16) * 257)  # same image in 16 bit
+    rgba = np.dstack([base, base, base, np.full_like(base, 128)])
+    cv2.imwrite(str(tmp_path / "rgba.png"), rgba)
+    out1, out2 = tmp_path / "one.npz", tmp_path / "two.npz"
+    assert run_match(tmp_path / "g16.png", tmp_path / "rgba.png", out1) == 0
+    line = capsys.readouterr().out.strip().splitlines()
+    assert len(line) == 1 and "matches in" in line[0] and "one.npz" in line[0]
+    assert run_match(tmp_path / "g16.png", tmp_path / "rgba.png", out2) == 0
+    with np.load(out1) as z1, np.load(out2) as z2:
+        assert sorted(z1.files) == ["confidence", "keypoints0", "keypoints1"]
+        k = len(z1["confidence"])
+        assert k > 0 and z1["keypoints0"].shape == (k, 2) and z1["keypoints1"].shape == (k, 2)
+        for key in z1.files:
+            np.testing.assert_array_equal(z1[key], z2[key])
+    # the 16-bit copy and the 8-bit original are the same image: same matches
+    assert run_match(a, tmp_path / "rgba.png", tmp_path / "three.npz") == 0
+    with np.load(out1) as z1, np.load(tmp_path / "three.npz") as z3:
+        np.testing.assert_array_equal(z1["keypoints1"], z3["keypoints1"])
+
+
+def test_geometry_and_plots(tmp_path, images, capsys):
+    a, b = images
+    out = tmp_path / "m.npz"
+    code = run_match(
+        a,
+        b,
+        out,
+        "--geometry",
+        "homography",
+        "--plot",
+        str(tmp_path / "m.png"),
+        "--plot-affine",
+        str(tmp_path / "aff.png"),
+    )
+    assert code == 0
+    assert "homography inliers" in capsys.readouterr().out
+    with np.load(out) as z:
+        assert z["inliers"].dtype == bool and z["inliers"].shape == z["confidence"].shape
+        assert z["matrix"].shape == (3, 3)
+    for name in ("m.png", "aff.png"):
+        assert cv2.imread(str(tmp_path / name)) is not None
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary files left
+
+
+def test_help_has_examples(capsys):
+    for command in ("match", "reconstruct"):
+        with pytest.raises(SystemExit) as exc:
+            main([command, "--help"])
+        assert exc.value.code == 0
+        assert f"affineformer {command} " in capsys.readouterr().out
+
+
+def test_reconstruct_bad_input(tmp_path, capsys):
+    assert main(["reconstruct", str(tmp_path / "nope"), str(tmp_path / "out")]) == 2
+    assert_one_line_error(capsys, "image folder not found")
+    (tmp_path / "imgs").mkdir()
+    cv2.imwrite(str(tmp_path / "imgs" / "only.png"), texture(32, 32))
+    assert main(["reconstruct", str(tmp_path / "imgs"), str(tmp_path / "out")]) == 2
+    assert_one_line_error(capsys, "at least 2 images")
+    cv2.imwrite(str(tmp_path / "imgs" / "two.png"), texture(32, 32, 1))
+    assert main(["reconstruct", str(tmp_path / "imgs"), str(tmp_path / "out"), "--shard", "3/3"]) == 2
+    assert_one_line_error(capsys, "--shard")
+    assert main(["reconstruct", str(tmp_path / "imgs"), str(tmp_path / "out"), "--merge", *FAST]) == 2
+    assert_one_line_error(capsys, "not matched yet")
+
+
+def test_reconstruct_shards_resume_and_database(tmp_path, capsys):
+    from affineformer.sfm.database import import_pycolmap
+
+    imgs = tmp_path / "imgs"
+    imgs.mkdir()
+    base = texture(96, 128, 3)
+    for k in range(3):
+        shift = np.array([[1.0, 0, 4.0 * k], [0, 1.0, 2.0 * k]])
+        cv2.imwrite(str(imgs / f"v{k}.png"), cv2.warpAffine(base, shift, (128, 96)))
+    out = tmp_path / "out"
+    common = ["reconstruct", str(imgs), str(out), *FAST, "--quiet", "--min-matches", "4"]
+    assert main([*common, "--shard", "0/2"]) == 0
+    assert "shard 0/2: matched 2 pair(s), 0 already cached" in capsys.readouterr().out
+    assert len(list((out / "matches").glob("*.npz"))) == 2  # pairs 0 and 2 of 3
+    assert main([*common, "--merge"]) == 2  # pair 1 still missing
+    assert_one_line_error(capsys, "1 pair(s) not matched yet")
+    assert main([*common, "--shard", "1/2"]) == 0
+    assert "matched 1 pair(s)" in capsys.readouterr().out
+    code = main([*common, "--merge"])
+    # mapping may fail with random weights (planar, near-identity matches); the database must be right
+    assert code in (0, 1)
+    assert "3 images" in capsys.readouterr().out
+    pycolmap = import_pycolmap()
+    db = pycolmap.Database.open(str(out / "database.db"))
+    try:
+        assert db.num_images() == 3 and db.num_matched_image_pairs() == 3
+        assert all(db.num_keypoints_for_image(i.image_id) > 0 for i in db.read_all_images())
+    finally:
+        db.close()
+    assert (out / "pairs.txt").read_text().split("\n")[:3] == [
+        "v0.png v1.png",
+        "v0.png v2.png",
+        "v1.png v2.png",
+    ]
+    # a full run now finds every pair cached and matches nothing
+    assert main(common) in (0, 1)
+    assert "matched 0 pair(s), 3 already cached" in capsys.readouterr().out

@@ -1,0 +1,305 @@
+"""SfM tooling: pairs, sharding, keypoint merging, COLMAP database, mapping on a rendered box scene."""
+
+from __future__ import annotations
+
+import cv2  # noqa: F401  (imported before pycolmap, see affineformer.sfm.database.import_pycolmap)
+import numpy as np
+import pytest
+
+from affineformer.errors import UserError
+from affineformer.sfm import PairMatches, make_pairs, merge_matches, parse_shard, shard_pairs
+from affineformer.sfm.database import (
+    COLMAP_OFFSET,
+    import_pycolmap,
+    run_mapping,
+    verify_matches,
+    write_database,
+)
+from affineformer.sfm.merge import one_to_one, quantize_keypoints
+from affineformer.sfm.pipeline import load_all, match_pairs, reconstruct_from_cache
+
+# ----------------------------------------------------------------------------------------------
+# A tiny renderer: a textured box seen by pinhole cameras (convex, so no face hides another).
+
+W, H = 320, 240
+FOCAL = 1.2 * max(W, H)  # COLMAP's prior for images without EXIF, so the prior is right
+K = np.array([[FOCAL, 0, (W - 1) / 2], [0, FOCAL, (H - 1) / 2], [0, 0, 1]])
+
+
+def texture(size: int, seed: int) -> np.ndarray:
+    """Multi-scale random texture, uint8 (size, size)."""
+    rng = np.random.default_rng(seed)
+    img = np.zeros((size, size), np.float32)
+    for cells in (4, 8, 16, 32, 64):
+        img += (
+            cv2.resize(rng.random((cells, cells)).astype(np.float32), (size, size), cv2.INTER_CUBIC)
+            / cells**0.3
+        )
+    img = (img - img.min()) / (img.max() - img.min())
+    return (img * 255).astype(np.uint8)
+
+
+def box_faces(half: float = 1.0) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(corners (4, 3) in order [o, o+u, o+u+v, o+v], outward normal) of the +x, +y and +z faces."""
+    h = half
+    return [
+        (np.array([[h, -h, -h], [h, h, -h], [h, h, h], [h, -h, h]]), np.array([1.0, 0, 0])),
+        (np.array([[h, h, -h], [-h, h, -h], [-h, h, h], [h, h, h]]), np.array([0, 1.0, 0])),
+        (np.array([[-h, -h, h], [h, -h, h], [h, h, h], [-h, h, h]]), np.array([0, 0, 1.0])),
+    ]
+
+
+def look_at(center: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World-to-camera (R, t) of a camera at ``center`` looking at the origin, world z up."""
+    z = -center.astype(np.float64)
+    z /= np.linalg.norm(z)
+    x = np.cross(z, [0, 0, 1.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    R = np.stack([x, y, z])
+    return R, -R @ center
+
+
+def project(R: np.ndarray, t: np.ndarray, X: np.ndarray) -> np.ndarray:
+    x = (K @ (R @ X.T + t[:, None])).T
+    return x[:, :2] / x[:, 2:]
+
+
+def camera_centers(n: int) -> np.ndarray:
+    az = np.deg2rad(np.linspace(25, 65, n))
+    return np.stack([6 * np.cos(az), 6 * np.sin(az), np.full(n, 3.5)], axis=1)
+
+
+def render_scene(folder, n_views: int = 4, tex: int = 256):
+    """Write ``view{i}.png`` and return (names, cameras [(R, t)], faces, textures)."""
+    faces = box_faces()
+    textures = [texture(tex, 10 + k) for k in range(len(faces))]
+    src = np.array([[-0.5, -0.5], [tex - 0.5, -0.5], [tex - 0.5, tex - 0.5], [-0.5, tex - 0.5]], np.float32)
+    names, cams = [], []
+    for i, c in enumerate(camera_centers(n_views)):
+        R, t = look_at(c)
+        img = np.full((H, W), 40, np.uint8)
+        for (corners, _), texture_img in zip(faces, textures, strict=True):
+            dst = project(R, t, corners).astype(np.float32)
+            Hm = cv2.getPerspectiveTransform(src, dst)
+            warped = cv2.warpPerspective(texture_img, Hm, (W, H), flags=cv2.INTER_LINEAR)
+            mask = cv2.warpPerspective(np.ones_like(texture_img), Hm, (W, H), flags=cv2.INTER_NEAREST)
+            img[mask > 0] = warped[mask > 0]
+        name = f"view{i}.png"
+        cv2.imwrite(str(folder / name), img)
+        names.append(name)
+        cams.append((R, t))
+    return names, cams, faces
+
+
+def ground_truth_matches(cams, faces, i: int, j: int, per_side: int = 24, seed: int = 0):
+    """Exact projections of points on the box faces visible (front-facing) in views i and j."""
+    rng = np.random.default_rng(seed + 100 * i + j)
+    kp0, kp1 = [], []
+    a, b = np.meshgrid(np.linspace(0.03, 0.97, per_side), np.linspace(0.03, 0.97, per_side))
+    for corners, normal in faces:
+        o, u, v = corners[0], corners[1] - corners[0], corners[3] - corners[0]
+        X = o + a.reshape(-1, 1) * u + b.reshape(-1, 1) * v
+        ok = np.ones(len(X), bool)
+        for R, t in (cams[i], cams[j]):
+            center = -R.T @ t
+            ok &= (center - o) @ normal > 0
+        if ok.any():
+            kp0.append(project(*cams[i], X[ok]))
+            kp1.append(project(*cams[j], X[ok]))
+    kp0, kp1 = np.concatenate(kp0), np.concatenate(kp1)
+    noise = rng.normal(0, 0.15, size=(2, *kp0.shape))
+    return (kp0 + noise[0]).astype(np.float32), (kp1 + noise[1]).astype(np.float32)
+
+
+# ----------------------------------------------------------------------------------------------
+# Pairs and shards
+
+
+def test_pairs_exhaustive_sequential_and_file(tmp_path):
+    names = ["a", "b", "c", "d"]
+    assert make_pairs(names, "exhaustive") == [
+        ("a", "b"),
+        ("a", "c"),
+        ("a", "d"),
+        ("b", "c"),
+        ("b", "d"),
+        ("c", "d"),
+    ]
+    assert make_pairs(names, "sequential:1") == [("a", "b"), ("b", "c"), ("c", "d")]
+    assert make_pairs(names, "sequential:2") == [("a", "b"), ("a", "c"), ("b", "c"), ("b", "d"), ("c", "d")]
+    assert len(make_pairs([str(k) for k in range(10)], "sequential")) == 5 + 5 + 5 + 5 + 5 + 4 + 3 + 2 + 1
+    f = tmp_path / "pairs.txt"
+    f.write_text("# comment\na c\nc a\nb d  # reversed duplicates dropped\n\n")
+    assert make_pairs(names, str(f)) == [("a", "c"), ("b", "d")]
+    f.write_text("a zz\n")
+    with pytest.raises(UserError, match="zz"):
+        make_pairs(names, str(f))
+    with pytest.raises(UserError, match="unknown --pairs"):
+        make_pairs(names, "retrieval")
+
+
+def test_shards_partition_pairs():
+    pairs = make_pairs([str(k) for k in range(7)], "exhaustive")
+    shards = [shard_pairs(pairs, i, 3) for i in range(3)]
+    assert sorted(p for s in shards for p in s) == sorted(pairs)
+    assert sum(len(s) for s in shards) == len(pairs) == 21
+    assert shards[1][:2] == [pairs[1], pairs[4]]
+    assert parse_shard("2/5") == (2, 5)
+    for bad in ("5/5", "1-2", "a/b", "0/0"):
+        with pytest.raises(UserError):
+            parse_shard(bad)
+
+
+# ----------------------------------------------------------------------------------------------
+# Merging
+
+
+def test_quantize_groups_and_averages():
+    pts = np.array([[10.2, 5.1], [9.8, 4.9], [3.0, 7.0], [10.6, 5.0]])
+    merged, index = quantize_keypoints(pts, 1.0)
+    # (10.2, 5.1) and (9.8, 4.9) round to (10, 5); (10.6, 5.0) rounds to (11, 5); sorted by (y, x).
+    np.testing.assert_allclose(merged, [[10.0, 5.0], [10.6, 5.0], [3.0, 7.0]], atol=1e-6)
+    np.testing.assert_array_equal(index, [0, 0, 2, 1])
+    merged4, index4 = quantize_keypoints(pts, 8.0)  # coarser: (10.6, 5) joins the (10, 5) group
+    assert len(merged4) == 2 and index4[0] == index4[1] == index4[3]
+
+
+def test_one_to_one_keeps_most_confident():
+    idx0 = np.array([0, 0, 1, 2, 3])
+    idx1 = np.array([5, 6, 6, 7, 7])
+    conf = np.array([0.5, 0.9, 0.8, 0.3, 0.4])
+    # 0->6 (0.9) beats 0->5; then 1->6 loses to 0->6; 3->7 (0.4) beats 2->7.
+    np.testing.assert_array_equal(one_to_one(idx0, idx1, conf), [1, 4])
+
+
+def test_merge_builds_shared_tracks():
+    # image "b" sees the same spot (20, 30) in both pairs, up to 0.3 px: it must become one keypoint.
+    ab = PairMatches(
+        "a",
+        "b",
+        np.array([[1.0, 1.0], [5.0, 5.0]]),
+        np.array([[20.1, 30.2], [40.0, 40.0]]),
+        np.array([0.9, 0.8]),
+    )
+    bc = PairMatches(
+        "b",
+        "c",
+        np.array([[19.8, 29.9], [60.0, 10.0]]),
+        np.array([[7.0, 7.0], [8.0, 8.0]]),
+        np.array([0.7, 0.6]),
+    )
+    merged = merge_matches([ab, bc])
+    assert sorted(merged.keypoints) == ["a", "b", "c"]
+    kb = merged.keypoints["b"]
+    assert len(kb) == 3  # (20, 30) merged, (40, 40), (60, 10)
+    i_ab = merged.matches[("a", "b")][0, 1]
+    i_bc = merged.matches[("b", "c")][0, 0]
+    assert i_ab == i_bc
+    np.testing.assert_allclose(kb[i_ab], [19.95, 30.05], atol=1e-5)
+    for (n0, n1), m in merged.matches.items():
+        assert m.max(0)[0] < len(merged.keypoints[n0]) and m.max(0)[1] < len(merged.keypoints[n1])
+    np.testing.assert_allclose(merged.scores[("a", "b")], [0.9, 0.8])
+    with pytest.raises(ValueError, match="repeated"):
+        merge_matches([ab, PairMatches("b", "a", ab.keypoints1, ab.keypoints0, ab.confidence)])
+
+
+# ----------------------------------------------------------------------------------------------
+# Cache and COLMAP database
+
+
+def test_cache_resume_and_missing(tmp_path):
+    calls = []
+
+    def fake_pair_results(a, b):  # a deterministic stand-in for the network's output
+        calls.append((a, b))
+        k = float(len(a) + len(b))
+        return np.full((3, 2), k, np.float32), np.full((3, 2), k + 1, np.float32), np.ones(3, np.float32)
+
+    pairs = [("x.png", "y.png"), ("x.png", "zz.png"), ("y.png", "zz.png")]
+    assert match_pairs(pairs[:1], fake_pair_results, tmp_path, "s1", progress=False) == (1, 0)
+    assert match_pairs(pairs, fake_pair_results, tmp_path, "s1", progress=False) == (2, 1)
+    assert calls == pairs  # the first pair was not matched twice
+    loaded = load_all(pairs, tmp_path, "s1")
+    np.testing.assert_array_equal(loaded[1].keypoints1, np.full((3, 2), 12.0))
+    with pytest.raises(UserError, match="3 pair"):  # other settings: nothing cached for them
+        load_all(pairs, tmp_path, "s2")
+    assert not list(tmp_path.glob(".*"))  # no temporary files left behind
+
+
+def test_database_contents(tmp_path):
+    pycolmap = import_pycolmap()
+    names, cams, faces = render_scene(tmp_path, n_views=3)
+    pms = [
+        PairMatches(names[i], names[j], *ground_truth_matches(cams, faces, i, j), np.ones(0))
+        for i, j in ((0, 1), (1, 2))
+    ]
+    for pm in pms:
+        pm.confidence = np.linspace(1, 0.5, len(pm.keypoints0))
+    merged = merge_matches(pms)
+    db_path = tmp_path / "database.db"
+    ids = write_database(db_path, tmp_path, merged, camera_mode="single")
+    db = pycolmap.Database.open(str(db_path))
+    try:
+        assert db.num_images() == 3 and db.num_cameras() == 1
+        cam = db.read_all_cameras()[0]
+        assert (cam.width, cam.height) == (W, H)
+        for name in names:
+            np.testing.assert_allclose(
+                db.read_keypoints(ids[name])[:, :2], merged.keypoints[name] + COLMAP_OFFSET, atol=1e-4
+            )
+        for (n0, n1), m in merged.matches.items():
+            np.testing.assert_array_equal(db.read_matches(ids[n0], ids[n1]), m)
+        assert db.num_matched_image_pairs() == 2
+    finally:
+        db.close()
+    assert verify_matches(db_path) == 2  # exact box projections are geometrically consistent
+    db = pycolmap.Database.open(str(db_path))
+    try:
+        tvg = db.read_two_view_geometry(ids[names[0]], ids[names[1]])
+        assert len(tvg.inlier_matches) >= 0.95 * len(merged.matches[(names[0], names[1])])
+    finally:
+        db.close()
+
+
+def _umeyama_residual(a: np.ndarray, b: np.ndarray) -> float:
+    """RMS distance after the best similarity transform mapping ``a`` onto ``b``, relative to b's spread."""
+    ma, mb = a.mean(0), b.mean(0)
+    ac, bc = a - ma, b - mb
+    U, S, Vt = np.linalg.svd(bc.T @ ac)
+    D = np.diag([1, 1, np.sign(np.linalg.det(U @ Vt))])
+    R = U @ D @ Vt
+    s = np.trace(np.diag(S) @ D) / (ac**2).sum()
+    res = bc - s * ac @ R.T
+    return float(np.sqrt((res**2).sum(1).mean()) / np.sqrt((bc**2).sum(1).mean()))
+
+
+def test_mapping_recovers_box_cameras(tmp_path):
+    """End to end from exact correspondences: all views registered, sub-pixel error, right poses."""
+    images = tmp_path / "images"
+    images.mkdir()
+    names, cams, faces = render_scene(images, n_views=4)
+    truth = {}
+    for i in range(4):
+        for j in range(i + 1, 4):
+            truth[(names[i], names[j])] = ground_truth_matches(cams, faces, i, j)
+
+    def gt(a, b):
+        kp0, kp1 = truth[(a, b)]
+        return kp0, kp1, np.ones(len(kp0), np.float32)
+
+    out = tmp_path / "out"
+    pairs = make_pairs(names, "exhaustive")
+    match_pairs(pairs, gt, out / "matches", "gt", progress=False)
+    merged, verified, summary = reconstruct_from_cache(pairs, images, out, "gt", camera_mode="single")
+    assert verified == 6
+    assert summary.num_registered == 4 and summary.num_points3D > 300
+    assert summary.mean_reprojection_error < 1.0
+    pycolmap = import_pycolmap()
+    rec = pycolmap.Reconstruction(str(out / "sparse" / "0"))
+    est = np.array([rec.find_image_with_name(n).projection_center() for n in names])
+    true = np.array([-R.T @ t for R, t in cams])
+    assert _umeyama_residual(est, true) < 0.02
+    # run_mapping on the same database again gives the same model size (seeded mapper).
+    again = run_mapping(out / "database.db", images, tmp_path / "again")
+    assert again.num_registered == 4
