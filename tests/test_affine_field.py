@@ -66,7 +66,9 @@ def test_top_half_selection_ignores_planted_outliers():
     outliers = win.reshape(1, 2, 3, 4, 4).transpose(2, 3).reshape(1, 8, 12)
     assert torch.equal(window_view(outliers, 4), win)
     corrupted = dst + outliers[..., None] * 40 * torch.randn(1, 8, 12, 2, generator=g)
-    uncertainty = torch.where(outliers, torch.full_like(outliers, 5.0, dtype=torch.float), torch.rand(1, 8, 12, generator=g))
+    uncertainty = torch.where(
+        outliers, torch.full_like(outliers, 5.0, dtype=torch.float), torch.rand(1, 8, 12, generator=g)
+    )
     weight = select_most_certain(uncertainty, 4, 0.5)
     picked = window_view(outliers, 4) & (weight > 0)
     assert not picked.any()
@@ -93,7 +95,11 @@ def test_decomposition_recomposes_to_input():
     ang = torch.tensor(0.7)
     rot = torch.tensor([[math.cos(0.7), -math.sin(0.7)], [math.sin(0.7), math.cos(0.7)]]) * 2.0
     th, a, b, sh = decompose_affine(rot)
-    assert torch.allclose(th, ang) and torch.allclose(a, torch.tensor(2.0)) and torch.allclose(b, torch.tensor(2.0))
+    assert (
+        torch.allclose(th, ang)
+        and torch.allclose(a, torch.tensor(2.0))
+        and torch.allclose(b, torch.tensor(2.0))
+    )
     assert abs(float(sh)) < 1e-6
 
 

@@ -51,5 +51,7 @@ def test_erode_mask():
 
 def test_dual_softmax_is_finite_in_half_precision_inputs():
     f0 = (torch.randn(1, 16, 8) * 50).half()
-    sim = similarity_matrix(f0, f0, 10.0, torch.ones(1, 16, dtype=torch.bool), torch.ones(1, 16, dtype=torch.bool))
+    sim = similarity_matrix(
+        f0, f0, 10.0, torch.ones(1, 16, dtype=torch.bool), torch.ones(1, 16, dtype=torch.bool)
+    )
     assert sim.dtype == torch.float32 and torch.isfinite(dual_softmax(sim)).all()

@@ -54,7 +54,11 @@ def test_forward_odd_size_batch2_with_masks_is_finite(light):
     out = light(batch, return_intermediates=True)
     assert set(out) == {"keypoints0", "keypoints1", "confidence", "batch_indexes", "intermediates"}
     k = out["keypoints0"].shape[0]
-    assert out["keypoints1"].shape == (k, 2) and out["confidence"].shape == (k,) and out["batch_indexes"].shape == (k,)
+    assert (
+        out["keypoints1"].shape == (k, 2)
+        and out["confidence"].shape == (k,)
+        and out["batch_indexes"].shape == (k,)
+    )
     inter = out["intermediates"]
     assert len(inter) == 2
     for blk in inter:
@@ -75,7 +79,12 @@ def test_images_of_different_sizes(light):
     feats = light.extract(batch)  # image 0 is padded to 224 x 320
     assert feats["hw0_c"] == (28, 40) and feats["hw1_c"] == (32, 28)
     assert feats["conf_matrix"].shape == (1, 28 * 40, 32 * 28)
-    assert feats["flows"][0]["flow0"].shape == (1, 7, 10, 2) and feats["flows"][0]["flow1"].shape == (1, 8, 7, 2)
+    assert feats["flows"][0]["flow0"].shape == (1, 7, 10, 2) and feats["flows"][0]["flow1"].shape == (
+        1,
+        8,
+        7,
+        2,
+    )
 
 
 @torch.no_grad()
@@ -89,7 +98,9 @@ def test_matches_of_identical_images_are_identity():
     img = torch.rand(1, 1, 96, 128)
     out = model({"image0": img, "image1": img.clone()})
     assert out["keypoints0"].shape[0] > 0
-    diag = (out["keypoints0"] - (out["keypoints1"] - 0)).abs().max(dim=1).values <= model.fine_radius_px + 1e-4
+    diag = (out["keypoints0"] - (out["keypoints1"] - 0)).abs().max(
+        dim=1
+    ).values <= model.fine_radius_px + 1e-4
     assert diag.float().mean() > 0.9
 
 
@@ -112,24 +123,36 @@ def test_gradients_reach_every_trained_part():
     n = feats["conf_matrix"].shape[1]
     ids = torch.arange(0, n, 7)
     ref = model.refine(feats, torch.zeros_like(ids), ids, ids)
-    loss = feats["conf_matrix"].diagonal(dim1=1, dim2=2).sum() + ref["offset"].pow(2).sum() + 1e-3 * ref["offset"].sum()
+    loss = (
+        feats["conf_matrix"].diagonal(dim1=1, dim2=2).sum()
+        + ref["offset"].pow(2).sum()
+        + 1e-3 * ref["offset"].sum()
+    )
     loss = loss + sum(b["log_sigma0"].sum() + b["flow0"].sum() for b in feats["flows"])
     loss.backward()
-    for name in ["backbone.stage0.0.0.weight", "attention.cross_blocks.0.local_attn.q.weight",
-                 "attention.cross_blocks.0.flow_head.decoder.4.weight", "attention.cross_blocks.1.fusion.beta",
-                 "refiner.head.weight"]:
+    for name in [
+        "backbone.stage0.0.0.weight",
+        "attention.cross_blocks.0.local_attn.q.weight",
+        "attention.cross_blocks.0.flow_head.decoder.4.weight",
+        "attention.cross_blocks.1.fusion.beta",
+        "refiner.head.weight",
+    ]:
         p = dict(model.named_parameters())[name]
         assert p.grad is not None and torch.isfinite(p.grad).all() and p.grad.abs().sum() > 0, name
 
 
-@pytest.mark.parametrize("switch", ["use_local_attention", "use_selective_fusion", "use_affine", "use_affine_regularization"])
+@pytest.mark.parametrize(
+    "switch", ["use_local_attention", "use_selective_fusion", "use_affine", "use_affine_regularization"]
+)
 @torch.no_grad()
 def test_ablation_switches_build_and_run(switch):
     model = build_model("light", weights=None, **{switch: False})
     feats = model.extract(_pair(1, 64, 64))
     assert torch.isfinite(feats["conf_matrix"]).all()
     if switch == "use_local_attention":
-        assert "affine0" not in feats["flows"][0] and not hasattr(model.attention.cross_blocks[0], "local_attn")
+        assert "affine0" not in feats["flows"][0] and not hasattr(
+            model.attention.cross_blocks[0], "local_attn"
+        )
 
 
 @torch.no_grad()

@@ -19,8 +19,9 @@ def window_view(x: torch.Tensor, l: int) -> torch.Tensor:
     return x.reshape(b, h // l, w // l, l * l, *rest)
 
 
-def select_most_certain(uncertainty: torch.Tensor, l: int, ratio: float = 0.5,
-                        valid: torch.Tensor | None = None) -> torch.Tensor:
+def select_most_certain(
+    uncertainty: torch.Tensor, l: int, ratio: float = 0.5, valid: torch.Tensor | None = None
+) -> torch.Tensor:
     """Supplement: "pick top 50% points w.r.t. flow uncertainty within each local patch".
 
     Args:
@@ -69,7 +70,9 @@ def decompose_affine(lin: torch.Tensor, eps: float = 1e-8) -> tuple[torch.Tensor
     return theta, s_x, s_y, m
 
 
-def compose_affine(theta: torch.Tensor, s_x: torch.Tensor, s_y: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
+def compose_affine(
+    theta: torch.Tensor, s_x: torch.Tensor, s_y: torch.Tensor, m: torch.Tensor
+) -> torch.Tensor:
     """Inverse of :func:`decompose_affine`: ``(...)`` factors -> ``(..., 2, 2)``."""
     c, s = theta.cos(), theta.sin()
     # R @ [[s_x, m s_y], [0, s_y]]
@@ -78,8 +81,12 @@ def compose_affine(theta: torch.Tensor, s_x: torch.Tensor, s_y: torch.Tensor, m:
     return torch.stack([row0, row1], dim=-2)
 
 
-def regularize_affine(lin: torch.Tensor, scale_range=(0.5, 4.0), shear_range=(-0.5, 0.5),
-                      rotation_range=(-1.0471975511965976, 1.0471975511965976)) -> torch.Tensor:
+def regularize_affine(
+    lin: torch.Tensor,
+    scale_range=(0.5, 4.0),
+    shear_range=(-0.5, 0.5),
+    rotation_range=(-1.0471975511965976, 1.0471975511965976),
+) -> torch.Tensor:
     """Supplement: clamp scales to [0.5, 4], shear to [-0.5, 0.5], rotation to [-pi/3, pi/3]; recompose."""
     theta, s_x, s_y, m = decompose_affine(lin)
     theta = theta.clamp(*rotation_range)
@@ -89,8 +96,16 @@ def regularize_affine(lin: torch.Tensor, scale_range=(0.5, 4.0), shear_range=(-0
     return compose_affine(theta, s_x, s_y, m)
 
 
-def fit_affine_field(src: torch.Tensor, dst: torch.Tensor, weight: torch.Tensor, l: int,
-                     regularize: bool = True, eps: float = 1e-4, min_points: float = 3.0, **ranges) -> torch.Tensor:
+def fit_affine_field(
+    src: torch.Tensor,
+    dst: torch.Tensor,
+    weight: torch.Tensor,
+    l: int,
+    regularize: bool = True,
+    eps: float = 1e-4,
+    min_points: float = 3.0,
+    **ranges,
+) -> torch.Tensor:
     """Eqs. 8-12: one least-squares affine per ``l x l`` window from point pairs ``src -> dst``.
 
     Decision (READING_NOTES note 4): eq. 9 and eq. 12 as printed are inconsistent (sign of the

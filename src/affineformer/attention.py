@@ -10,7 +10,9 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 
-def masked_avg_pool(x: torch.Tensor, mask: torch.Tensor | None, k: int) -> tuple[torch.Tensor, torch.Tensor | None]:
+def masked_avg_pool(
+    x: torch.Tensor, mask: torch.Tensor | None, k: int
+) -> tuple[torch.Tensor, torch.Tensor | None]:
     """Eqs. 1-2, ``Avgpool``: average ``k x k`` cells of ``x`` (B, C, H, W), ignoring masked cells.
 
     Decision (READING_NOTES note 1): 1/8 -> 1/32 needs a factor 4, so ``k = 4`` (one 4x4 pool, stride 4).
@@ -52,8 +54,13 @@ class MultiHeadAttention(nn.Module):
         b, n, c = x.shape
         return x.view(b, n, self.n_heads, c // self.n_heads).transpose(1, 2)
 
-    def forward(self, x: torch.Tensor, y: torch.Tensor, key_mask: torch.Tensor | None = None,
-                need_weights: bool = False) -> tuple[torch.Tensor, torch.Tensor | None]:
+    def forward(
+        self,
+        x: torch.Tensor,
+        y: torch.Tensor,
+        key_mask: torch.Tensor | None = None,
+        need_weights: bool = False,
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
         q, k, v = self._split(self.q(x)), self._split(self.k(y)), self._split(self.v(y))
         attn_mask = None if key_mask is None else key_mask[:, None, None, :]
         if need_weights:
@@ -97,8 +104,14 @@ class GlobalAttention(nn.Module):
         self.pool = pool
         self.attn = MultiHeadAttention(dim, n_heads)
 
-    def forward(self, f_s: torch.Tensor, f_t: torch.Tensor, mask_s: torch.Tensor | None,
-                mask_t: torch.Tensor | None, need_weights: bool = False) -> dict:
+    def forward(
+        self,
+        f_s: torch.Tensor,
+        f_t: torch.Tensor,
+        mask_s: torch.Tensor | None,
+        mask_t: torch.Tensor | None,
+        need_weights: bool = False,
+    ) -> dict:
         """``f_s`` (B, C, H, W), ``f_t`` (B, C, Ht, Wt) at 1/8; masks (B, H, W) bool or None.
 
         Returns ``m_g`` (B, C, H, W), and with ``need_weights`` ``a_hat`` (B, N', M') at 1/32 and the
@@ -108,10 +121,18 @@ class GlobalAttention(nn.Module):
         pt, mask_t32 = masked_avg_pool(f_t, mask_t, self.pool)
         b, c, h, w = ps.shape
         key_mask = None if mask_t32 is None else mask_t32.flatten(1)
-        m, a_hat = self.attn(ps.flatten(2).transpose(1, 2), pt.flatten(2).transpose(1, 2), key_mask, need_weights)
+        m, a_hat = self.attn(
+            ps.flatten(2).transpose(1, 2), pt.flatten(2).transpose(1, 2), key_mask, need_weights
+        )
         m = m.transpose(1, 2).reshape(b, c, h, w)
         m_g = F.interpolate(m, size=f_s.shape[-2:], mode="bilinear", align_corners=False)  # eq. 4, Up
-        return {"m_g": m_g, "a_hat": a_hat, "mask_s32": mask_s32, "mask_t32": mask_t32, "hw32_t": pt.shape[-2:]}
+        return {
+            "m_g": m_g,
+            "a_hat": a_hat,
+            "mask_s32": mask_s32,
+            "mask_t32": mask_t32,
+            "hw32_t": pt.shape[-2:],
+        }
 
 
 class SelfBlock(nn.Module):

@@ -43,7 +43,9 @@ class BasicBlock(nn.Module):
         self.bn2 = nn.BatchNorm2d(c_out)
         self.shortcut: nn.Module = nn.Identity()
         if stride != 1 or c_in != c_out:
-            self.shortcut = nn.Sequential(nn.Conv2d(c_in, c_out, 1, stride=stride, bias=False), nn.BatchNorm2d(c_out))
+            self.shortcut = nn.Sequential(
+                nn.Conv2d(c_in, c_out, 1, stride=stride, bias=False), nn.BatchNorm2d(c_out)
+            )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         y = F.relu(self.bn1(self.conv1(x)), inplace=True)
@@ -58,17 +60,22 @@ class ResNetFPN(nn.Module):
     2 blocks at 1/8 (c3); FPN merges back to 1/2.
     """
 
-    def __init__(self, d_model: int = 256, fine_dim: int = 128, dims: tuple[int, int, int] = (128, 196, 256)) -> None:
+    def __init__(
+        self, d_model: int = 256, fine_dim: int = 128, dims: tuple[int, int, int] = (128, 196, 256)
+    ) -> None:
         super().__init__()
         c1, c2, c3 = dims
-        self.stem = nn.Sequential(nn.Conv2d(1, c1, 7, stride=2, padding=3, bias=False), nn.BatchNorm2d(c1),
-                                  nn.ReLU(inplace=True))
+        self.stem = nn.Sequential(
+            nn.Conv2d(1, c1, 7, stride=2, padding=3, bias=False), nn.BatchNorm2d(c1), nn.ReLU(inplace=True)
+        )
         self.layer1 = nn.Sequential(BasicBlock(c1, c1, 1), BasicBlock(c1, c1, 1))  # 1/2
         self.layer2 = nn.Sequential(BasicBlock(c1, c2, 2), BasicBlock(c2, c2, 1))  # 1/4
         self.layer3 = nn.Sequential(BasicBlock(c2, c3, 2), BasicBlock(c3, c3, 1))  # 1/8
         self.out3 = nn.Conv2d(c3, d_model, 1, bias=False)
         self.lat2 = nn.Conv2d(c2, d_model, 1, bias=False)
-        self.merge2 = nn.Sequential(conv_bn_relu(d_model, d_model), nn.Conv2d(d_model, c2, 3, padding=1, bias=False))
+        self.merge2 = nn.Sequential(
+            conv_bn_relu(d_model, d_model), nn.Conv2d(d_model, c2, 3, padding=1, bias=False)
+        )
         self.lat1 = nn.Conv2d(c1, c2, 1, bias=False)
         self.merge1 = nn.Sequential(conv_bn_relu(c2, c2), nn.Conv2d(c2, fine_dim, 3, padding=1, bias=False))
         self.to(memory_format=torch.channels_last)
@@ -94,8 +101,13 @@ class VGGLight(nn.Module):
     most of the compute sits at high resolution where it costs few parameters.
     """
 
-    def __init__(self, d_model: int = 128, fine_dim: int = 64, dims: tuple[int, int, int, int] = (40, 64, 96, 128),
-                 top_down: int = 64) -> None:
+    def __init__(
+        self,
+        d_model: int = 128,
+        fine_dim: int = 64,
+        dims: tuple[int, int, int, int] = (40, 64, 96, 128),
+        top_down: int = 64,
+    ) -> None:
         super().__init__()
         c0, c1, c2, c3 = dims
         self.stage0 = nn.Sequential(conv_bn_relu(1, c0), conv_bn_relu(c0, c0))  # 1/1
@@ -106,8 +118,9 @@ class VGGLight(nn.Module):
         self.lat2 = nn.Conv2d(c2, d_model, 1, bias=False)
         self.merge2 = conv_bn_relu(d_model, top_down)
         self.lat1 = nn.Conv2d(c1, top_down, 1, bias=False)
-        self.merge1 = nn.Sequential(conv_bn_relu(top_down, top_down),
-                                    nn.Conv2d(top_down, fine_dim, 3, padding=1, bias=False))
+        self.merge1 = nn.Sequential(
+            conv_bn_relu(top_down, top_down), nn.Conv2d(top_down, fine_dim, 3, padding=1, bias=False)
+        )
         self.to(memory_format=torch.channels_last)
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

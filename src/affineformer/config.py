@@ -71,12 +71,17 @@ class ModelConfig:
 #: The paper's variants (main paper Sec. 3.6 and supplement Sec. "Light-weight variant").
 PRESETS: dict[str, ModelConfig] = {
     "full": ModelConfig(
-        variant="full", backbone="resnet_fpn", d_model=256, fine_dim=128, n_blocks=4, n_heads=8,
-        mlp_ratio=2.0, flow_hidden=128,
+        variant="full",
+        backbone="resnet_fpn",
+        d_model=256,
+        fine_dim=128,
+        n_blocks=4,
+        n_heads=8,
+        mlp_ratio=2.0,
+        flow_hidden=128,
     ),
     "light": ModelConfig(variant="light"),
 }
-
 
 
 def model_config(variant: str = "light", **overrides) -> ModelConfig:

@@ -15,8 +15,11 @@ from .position_encoding import sinusoidal_embedding
 
 def token_centers(h32: int, w32: int, pool: int, device=None) -> torch.Tensor:
     """``(h32*w32, 2)`` centres of 1/32 cells in 1/8-grid coordinates: ``pool * c + (pool - 1) / 2``."""
-    ys, xs = torch.meshgrid(torch.arange(h32, device=device, dtype=torch.float32),
-                            torch.arange(w32, device=device, dtype=torch.float32), indexing="ij")
+    ys, xs = torch.meshgrid(
+        torch.arange(h32, device=device, dtype=torch.float32),
+        torch.arange(w32, device=device, dtype=torch.float32),
+        indexing="ij",
+    )
     return torch.stack([xs, ys], dim=-1).reshape(-1, 2) * pool + (pool - 1) / 2.0
 
 
@@ -35,13 +38,18 @@ class FlowHead(nn.Module):
         super().__init__()
         self.dim, self.pool = dim, pool
         self.decoder = nn.Sequential(
-            nn.Conv2d(dim, hidden, 3, padding=1), nn.GELU(), nn.Conv2d(hidden, hidden, 3, padding=1), nn.GELU(),
+            nn.Conv2d(dim, hidden, 3, padding=1),
+            nn.GELU(),
+            nn.Conv2d(hidden, hidden, 3, padding=1),
+            nn.GELU(),
             nn.Conv2d(hidden, 4, 1),
         )
         nn.init.zeros_(self.decoder[-1].weight)
         nn.init.zeros_(self.decoder[-1].bias)
 
-    def forward(self, a_hat: torch.Tensor, hw_s: tuple[int, int], hw_t: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(
+        self, a_hat: torch.Tensor, hw_s: tuple[int, int], hw_t: tuple[int, int]
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """``a_hat`` (B, N, M) with N = h*w source and M = ht*wt target 1/32 cells.
 
         Returns ``u`` (B, h, w, 2) and ``log_sigma`` (B, h, w, 2).

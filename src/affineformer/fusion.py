@@ -7,7 +7,9 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 
-def fusion_weights(sigma: torch.Tensor, alpha: torch.Tensor, beta: torch.Tensor, gamma: torch.Tensor) -> torch.Tensor:
+def fusion_weights(
+    sigma: torch.Tensor, alpha: torch.Tensor, beta: torch.Tensor, gamma: torch.Tensor
+) -> torch.Tensor:
     """Eq. 13: ``[p1, p2] = softmax(alpha, beta [1 + gamma ReLU(sigma_x + sigma_y)]^-1)``.
 
     Args:
@@ -35,8 +37,9 @@ class SelectiveFusion(nn.Module):
         self.beta = nn.Parameter(torch.tensor(1.0))
         self.gamma_raw = nn.Parameter(torch.tensor(0.5413))  # softplus(0.5413) = 1
 
-    def forward(self, m_g: torch.Tensor, m_l: torch.Tensor, sigma: torch.Tensor,
-                border: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(
+        self, m_g: torch.Tensor, m_l: torch.Tensor, sigma: torch.Tensor, border: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """
         Args:
             m_g, m_l: ``(B, C, H, W)`` global / local messages at 1/8.

@@ -21,9 +21,9 @@ def pixel_to_grid(p: torch.Tensor, stride: int) -> torch.Tensor:
 
 def grid_coordinates(h: int, w: int, device=None, dtype=torch.float32) -> torch.Tensor:
     """(h, w, 2) tensor of (x, y) integer cell coordinates of an h x w grid."""
-    ys, xs = torch.meshgrid(
-        torch.arange(h, device=device, dtype=dtype), torch.arange(w, device=device, dtype=dtype), indexing="ij"
-    )
+    ys = torch.arange(h, device=device, dtype=dtype)
+    xs = torch.arange(w, device=device, dtype=dtype)
+    ys, xs = torch.meshgrid(ys, xs, indexing="ij")
     return torch.stack([xs, ys], dim=-1)
 
 

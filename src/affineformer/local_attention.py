@@ -30,8 +30,11 @@ def patch_offsets(n: int, device=None) -> torch.Tensor:
 
 def window_centers(hw: int, ww: int, l: int, device=None) -> torch.Tensor:
     """``(hw, ww, 2)`` centres of the ``l x l`` windows in 1/8-grid coordinates."""
-    ys, xs = torch.meshgrid(torch.arange(hw, device=device, dtype=torch.float32),
-                            torch.arange(ww, device=device, dtype=torch.float32), indexing="ij")
+    ys, xs = torch.meshgrid(
+        torch.arange(hw, device=device, dtype=torch.float32),
+        torch.arange(ww, device=device, dtype=torch.float32),
+        indexing="ij",
+    )
     return torch.stack([xs, ys], dim=-1) * l + (l - 1) / 2.0
 
 
@@ -47,7 +50,9 @@ def target_patch_positions(aff: torch.Tensor, l: int, alpha: int) -> torch.Tenso
     return apply_affine(aff, pts.unsqueeze(0).expand(b, -1, -1, -1, -1))
 
 
-def border_windows(aff: torch.Tensor, l: int, mask_t: torch.Tensor | None, hw_t: tuple[int, int]) -> torch.Tensor:
+def border_windows(
+    aff: torch.Tensor, l: int, mask_t: torch.Tensor | None, hw_t: tuple[int, int]
+) -> torch.Tensor:
     """Supplement: "deprecate local message from border grids".
 
     Decision (READING_NOTES note 6): a window is a border grid when the affine image of the centre of
@@ -60,7 +65,9 @@ def border_windows(aff: torch.Tensor, l: int, mask_t: torch.Tensor | None, hw_t:
     pts = window_centers(h, w, l, aff.device)[:, :, None, :] + corners
     tgt = apply_affine(aff, pts.unsqueeze(0).expand(b, -1, -1, -1, -1))  # (B, h, w, 4, 2)
     ht, wt = hw_t
-    inside = (tgt[..., 0] >= -0.5) & (tgt[..., 0] <= wt - 0.5) & (tgt[..., 1] >= -0.5) & (tgt[..., 1] <= ht - 0.5)
+    inside = (
+        (tgt[..., 0] >= -0.5) & (tgt[..., 0] <= wt - 0.5) & (tgt[..., 1] >= -0.5) & (tgt[..., 1] <= ht - 0.5)
+    )
     if mask_t is not None:
         grid = normalize_for_grid_sample(tgt, ht, wt).reshape(b, h, w * 4, 2)
         m = F.grid_sample(mask_t[:, None].float(), grid, mode="nearest", align_corners=False)
@@ -68,8 +75,9 @@ def border_windows(aff: torch.Tensor, l: int, mask_t: torch.Tensor | None, hw_t:
     return ~inside.all(-1)
 
 
-def sample_target_patches(feat: torch.Tensor, aff: torch.Tensor, l: int, alpha: int,
-                          mask: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+def sample_target_patches(
+    feat: torch.Tensor, aff: torch.Tensor, l: int, alpha: int, mask: torch.Tensor | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Bilinearly sample the affine target patch of every window (one ``grid_sample`` for all).
 
     Args:
@@ -103,8 +111,9 @@ class DeformableLocalAttention(nn.Module):
         self.kv = nn.Conv2d(dim, 2 * dim, 1, bias=False)
         self.merge = nn.Conv2d(dim, dim, 1, bias=False)
 
-    def forward(self, f_s: torch.Tensor, f_t: torch.Tensor, aff: torch.Tensor,
-                mask_t: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(
+        self, f_s: torch.Tensor, f_t: torch.Tensor, aff: torch.Tensor, mask_t: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """
         Args:
             f_s: ``(B, C, H, W)`` source features at 1/8 (H, W multiples of l).

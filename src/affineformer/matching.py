@@ -6,8 +6,13 @@ import torch
 import torch.nn.functional as F
 
 
-def similarity_matrix(feat0: torch.Tensor, feat1: torch.Tensor, temperature: float,
-                      mask0: torch.Tensor | None = None, mask1: torch.Tensor | None = None) -> torch.Tensor:
+def similarity_matrix(
+    feat0: torch.Tensor,
+    feat1: torch.Tensor,
+    temperature: float,
+    mask0: torch.Tensor | None = None,
+    mask1: torch.Tensor | None = None,
+) -> torch.Tensor:
     """``C = tau F_A F_B^T`` on features scaled by ``1/sqrt(C)`` (decision, note 9: LoFTR's scaling).
 
     Args: ``feat0`` (B, N, C), ``feat1`` (B, M, C); masks (B, N) / (B, M) bool.
@@ -22,7 +27,9 @@ def similarity_matrix(feat0: torch.Tensor, feat1: torch.Tensor, temperature: flo
     return sim
 
 
-def dual_softmax(sim: torch.Tensor, mask0: torch.Tensor | None = None, mask1: torch.Tensor | None = None) -> torch.Tensor:
+def dual_softmax(
+    sim: torch.Tensor, mask0: torch.Tensor | None = None, mask1: torch.Tensor | None = None
+) -> torch.Tensor:
     """Assignment ``S = softmax_rows(C) * softmax_cols(C)`` ``(B, N, M)``; zero on masked pairs.
 
     Computed as ``exp(2 C - lse_rows - lse_cols)``: one N x M temporary fewer than two softmaxes.
@@ -43,9 +50,16 @@ def erode_mask(mask: torch.Tensor, r: int) -> torch.Tensor:
     return F.max_pool2d(inv, 2 * r + 1, stride=1)[:, 0] < 0.5
 
 
-def mutual_nearest_matches(conf: torch.Tensor, threshold: float, hw0: tuple[int, int], hw1: tuple[int, int],
-                           mask0: torch.Tensor | None = None, mask1: torch.Tensor | None = None,
-                           border_rm: int = 0, max_matches: int | None = None) -> dict:
+def mutual_nearest_matches(
+    conf: torch.Tensor,
+    threshold: float,
+    hw0: tuple[int, int],
+    hw1: tuple[int, int],
+    mask0: torch.Tensor | None = None,
+    mask1: torch.Tensor | None = None,
+    border_rm: int = 0,
+    max_matches: int | None = None,
+) -> dict:
     """Matches ``(b, i, j)`` where ``S(i, j)`` is the maximum of its row and column and above ``threshold``.
 
     Args:
@@ -61,9 +75,21 @@ def mutual_nearest_matches(conf: torch.Tensor, threshold: float, hw0: tuple[int,
     i_all = torch.arange(n, device=conf.device).expand(b, n)
     keep = (torch.gather(col_arg, 1, row_arg) == i_all) & (row_val > threshold)
     if border_rm > 0:
-        m0 = torch.ones(b, *hw0, dtype=torch.bool, device=conf.device) if mask0 is None else mask0.view(b, *hw0)
-        m1 = torch.ones(b, *hw1, dtype=torch.bool, device=conf.device) if mask1 is None else mask1.view(b, *hw1)
-        keep = keep & erode_mask(m0, border_rm).view(b, n) & torch.gather(erode_mask(m1, border_rm).view(b, m), 1, row_arg)
+        m0 = (
+            torch.ones(b, *hw0, dtype=torch.bool, device=conf.device)
+            if mask0 is None
+            else mask0.view(b, *hw0)
+        )
+        m1 = (
+            torch.ones(b, *hw1, dtype=torch.bool, device=conf.device)
+            if mask1 is None
+            else mask1.view(b, *hw1)
+        )
+        keep = (
+            keep
+            & erode_mask(m0, border_rm).view(b, n)
+            & torch.gather(erode_mask(m1, border_rm).view(b, m), 1, row_arg)
+        )
     b_ids, i_ids = keep.nonzero(as_tuple=True)
     j_ids = row_arg[b_ids, i_ids]
     scores = row_val[b_ids, i_ids]

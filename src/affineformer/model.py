@@ -30,12 +30,16 @@ from .weights import default_weights_path, load_weights
 DIVISOR = 32
 
 
-def pad_image(image: torch.Tensor, mask: torch.Tensor | None, divisor: int = DIVISOR) -> tuple[torch.Tensor, torch.Tensor]:
+def pad_image(
+    image: torch.Tensor, mask: torch.Tensor | None, divisor: int = DIVISOR
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Zero-pad ``(B, 1, H, W)`` bottom-right to multiples of ``divisor``; returns it and the valid mask
     ``(B, Hp, Wp)`` bool (the input ``mask`` (B, H, W) AND not padding)."""
     b, _, h, w = image.shape
     hp, wp = -(-h // divisor) * divisor, -(-w // divisor) * divisor
-    valid = torch.ones(b, h, w, dtype=torch.bool, device=image.device) if mask is None else mask.to(torch.bool)
+    valid = (
+        torch.ones(b, h, w, dtype=torch.bool, device=image.device) if mask is None else mask.to(torch.bool)
+    )
     if (hp, wp) != (h, w):
         image = F.pad(image, (0, wp - w, 0, hp - h))
         valid = F.pad(valid, (0, wp - w, 0, hp - h), value=False)
@@ -96,18 +100,32 @@ class AffineFormer(nn.Module):
         hw0_c, hw1_c = tuple(c0.shape[-2:]), tuple(c1.shape[-2:])
         m0, m1 = coarse_mask(valid0), coarse_mask(valid1)
         cl = torch.channels_last
-        c0 = (c0 + position_encoding_map(*hw0_c, self.config.d_model, c0.device).to(c0.dtype)).contiguous(memory_format=cl)
-        c1 = (c1 + position_encoding_map(*hw1_c, self.config.d_model, c1.device).to(c1.dtype)).contiguous(memory_format=cl)
+        c0 = (c0 + position_encoding_map(*hw0_c, self.config.d_model, c0.device).to(c0.dtype)).contiguous(
+            memory_format=cl
+        )
+        c1 = (c1 + position_encoding_map(*hw1_c, self.config.d_model, c1.device).to(c1.dtype)).contiguous(
+            memory_format=cl
+        )
         c0, c1, infos = self.attention(c0, c1, m0, m1)
         feat_c0, feat_c1 = c0.flatten(2).transpose(1, 2), c1.flatten(2).transpose(1, 2)
         mask0_c, mask1_c = m0.flatten(1), m1.flatten(1)
         sim = similarity_matrix(feat_c0, feat_c1, self.config.temperature, mask0_c, mask1_c)
         return {
-            "feat_c0": feat_c0, "feat_c1": feat_c1, "feat_f0": f0, "feat_f1": f1,
-            "hw0_c": hw0_c, "hw1_c": hw1_c, "hw0_f": tuple(f0.shape[-2:]), "hw1_f": tuple(f1.shape[-2:]),
-            "mask0_c": mask0_c, "mask1_c": mask1_c, "sim_matrix": sim,
-            "conf_matrix": dual_softmax(sim, mask0_c, mask1_c), "flows": infos,
-            "image_hw0": tuple(batch["image0"].shape[-2:]), "image_hw1": tuple(batch["image1"].shape[-2:]),
+            "feat_c0": feat_c0,
+            "feat_c1": feat_c1,
+            "feat_f0": f0,
+            "feat_f1": f1,
+            "hw0_c": hw0_c,
+            "hw1_c": hw1_c,
+            "hw0_f": tuple(f0.shape[-2:]),
+            "hw1_f": tuple(f1.shape[-2:]),
+            "mask0_c": mask0_c,
+            "mask1_c": mask1_c,
+            "sim_matrix": sim,
+            "conf_matrix": dual_softmax(sim, mask0_c, mask1_c),
+            "flows": infos,
+            "image_hw0": tuple(batch["image0"].shape[-2:]),
+            "image_hw1": tuple(batch["image1"].shape[-2:]),
         }
 
     def refine(self, feats: dict, b_ids: torch.Tensor, i_ids: torch.Tensor, j_ids: torch.Tensor) -> dict:
@@ -115,8 +133,12 @@ class AffineFormer(nn.Module):
         center0 = cell_centers_px(i_ids, feats["hw0_c"][1])
         center1 = cell_centers_px(j_ids, feats["hw1_c"][1])
         offset = self.refiner(feats["feat_f0"], feats["feat_f1"], b_ids, center0, center1)
-        return {"keypoints0": center0, "center1": center1, "offset": offset,
-                "keypoints1": center1 + offset * self.fine_radius_px}
+        return {
+            "keypoints0": center0,
+            "center1": center1,
+            "offset": offset,
+            "keypoints1": center1 + offset * self.fine_radius_px,
+        }
 
     def forward(self, batch: dict, return_intermediates: bool = False) -> dict:
         """Match the image pairs of ``batch``.
@@ -133,13 +155,27 @@ class AffineFormer(nn.Module):
         """
         feats = self.extract(batch)
         cfg = self.config
-        mt = mutual_nearest_matches(feats["conf_matrix"], cfg.match_threshold, feats["hw0_c"], feats["hw1_c"],
-                                    feats["mask0_c"], feats["mask1_c"], cfg.border_rm, cfg.max_matches)
+        mt = mutual_nearest_matches(
+            feats["conf_matrix"],
+            cfg.match_threshold,
+            feats["hw0_c"],
+            feats["hw1_c"],
+            feats["mask0_c"],
+            feats["mask1_c"],
+            cfg.border_rm,
+            cfg.max_matches,
+        )
         ref = self.refine(feats, mt["b_ids"], mt["i_ids"], mt["j_ids"])
         h1, w1 = feats["image_hw1"]
-        kp1 = torch.stack([ref["keypoints1"][:, 0].clamp(0, w1 - 1), ref["keypoints1"][:, 1].clamp(0, h1 - 1)], -1)
-        out = {"keypoints0": ref["keypoints0"], "keypoints1": kp1, "confidence": mt["scores"],
-               "batch_indexes": mt["b_ids"]}
+        kp1 = torch.stack(
+            [ref["keypoints1"][:, 0].clamp(0, w1 - 1), ref["keypoints1"][:, 1].clamp(0, h1 - 1)], -1
+        )
+        out = {
+            "keypoints0": ref["keypoints0"],
+            "keypoints1": kp1,
+            "confidence": mt["scores"],
+            "batch_indexes": mt["b_ids"],
+        }
         if return_intermediates:
             out["intermediates"] = feats["flows"]
         return out
@@ -160,8 +196,10 @@ def build_model(variant: str = "light", weights: str | None = "default", **overr
         if path.is_file():
             load_weights(model, path)
         else:
-            warnings.warn(f"no shipped weights for the {variant!r} variant yet: using random initialisation",
-                          stacklevel=2)
+            warnings.warn(
+                f"no shipped weights for the {variant!r} variant yet: using random initialisation",
+                stacklevel=2,
+            )
     elif weights is not None:
         load_weights(model, weights)
     return model.eval()

@@ -36,7 +36,9 @@ def sample_windows(feat: torch.Tensor, b_ids: torch.Tensor, centers_px: torch.Te
     out = feat.new_zeros(k, w * w, c)
     for bi in torch.unique(b_ids).tolist():  # loop over the batch only
         sel = (b_ids == bi).nonzero(as_tuple=True)[0]
-        s = F.grid_sample(feat[bi : bi + 1], grid[sel][None], mode="bilinear", align_corners=False)  # (1,C,k,w*w)
+        s = F.grid_sample(
+            feat[bi : bi + 1], grid[sel][None], mode="bilinear", align_corners=False
+        )  # (1,C,k,w*w)
         out[sel] = s[0].permute(1, 2, 0)
     return out
 
@@ -53,8 +55,10 @@ class FineRefiner(nn.Module):
         self.proj = nn.Linear(fine_dim, fine_dim)  # applied to the sampled windows only (linear: commutes)
         p = window * window
         self.net = nn.Sequential(
-            nn.Conv2d(p, hidden, 3, padding=1), nn.ReLU(inplace=True),
-            nn.Conv2d(hidden, hidden, 3, padding=1), nn.ReLU(inplace=True),
+            nn.Conv2d(p, hidden, 3, padding=1),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(hidden, hidden, 3, padding=1),
+            nn.ReLU(inplace=True),
         )
         self.head = nn.Linear(hidden * p, 2)
         nn.init.zeros_(self.head.weight)
@@ -64,8 +68,14 @@ class FineRefiner(nn.Module):
     def radius_px(self) -> float:
         return float((self.w // 2) * 2)
 
-    def forward(self, feat_f0: torch.Tensor, feat_f1: torch.Tensor, b_ids: torch.Tensor,
-                center0: torch.Tensor, center1: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self,
+        feat_f0: torch.Tensor,
+        feat_f1: torch.Tensor,
+        b_ids: torch.Tensor,
+        center0: torch.Tensor,
+        center1: torch.Tensor,
+    ) -> torch.Tensor:
         """``feat_f*`` (B, Cf, H2, W2); ``b_ids`` (K,); ``center*`` (K, 2) pixels. Returns offset (K, 2)."""
         if b_ids.numel() == 0:
             return center1.new_zeros(0, 2)

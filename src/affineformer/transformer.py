@@ -43,8 +43,9 @@ class CrossBlock(nn.Module):
                 self.fusion = SelectiveFusion()
         self.ffn = FeedForward(c, cfg.mlp_ratio, cfg.dwconv_kernel)
 
-    def forward(self, f_s: torch.Tensor, f_t: torch.Tensor, mask_s: torch.Tensor | None,
-                mask_t: torch.Tensor | None) -> tuple[torch.Tensor, dict]:
+    def forward(
+        self, f_s: torch.Tensor, f_t: torch.Tensor, mask_s: torch.Tensor | None, mask_t: torch.Tensor | None
+    ) -> tuple[torch.Tensor, dict]:
         """``f_s`` (B, C, H, W), ``f_t`` (B, C, Ht, Wt); masks (B, H, W) bool or None.
 
         Returns the updated source map and a dict with ``flow`` (B, H/4, W/4, 2) in target 1/8-grid
@@ -67,9 +68,16 @@ class CrossBlock(nn.Module):
         src = grid_coordinates(h, w, device=f_s.device)
         sel = select_most_certain(sigma8.sum(-1), cfg.window, cfg.top_ratio, mask_s)
         if cfg.use_affine:
-            aff = fit_affine_field(src, u8, sel, cfg.window, regularize=cfg.use_affine_regularization,
-                                   scale_range=cfg.scale_range, shear_range=cfg.shear_range,
-                                   rotation_range=cfg.rotation_range)
+            aff = fit_affine_field(
+                src,
+                u8,
+                sel,
+                cfg.window,
+                regularize=cfg.use_affine_regularization,
+                scale_range=cfg.scale_range,
+                shear_range=cfg.shear_range,
+                rotation_range=cfg.rotation_range,
+            )
         else:
             aff = translation_field(src, u8, sel, cfg.window)
         m_l, empty = self.local_attn(f_s, f_t, aff, mask_t)
@@ -90,8 +98,12 @@ def _pairwise(fn, a: torch.Tensor, b: torch.Tensor, ma, mb):
     """Run ``fn(src, tgt, mask_src, mask_tgt)`` in both directions, batched when shapes allow."""
     if a.shape == b.shape and (ma is None) == (mb is None):
         bsz = a.shape[0]
-        out, info = fn(torch.cat([a, b]), torch.cat([b, a]),
-                       None if ma is None else torch.cat([ma, mb]), None if mb is None else torch.cat([mb, ma]))
+        out, info = fn(
+            torch.cat([a, b]),
+            torch.cat([b, a]),
+            None if ma is None else torch.cat([ma, mb]),
+            None if mb is None else torch.cat([mb, ma]),
+        )
         split = {k: (v[:bsz], v[bsz:]) for k, v in info.items()}
         return out[:bsz], out[bsz:], split
     out0, info0 = fn(a, b, ma, mb)
@@ -105,12 +117,14 @@ class AttentionStack(nn.Module):
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
         self.self_blocks = nn.ModuleList(
-            SelfBlock(cfg.d_model, cfg.n_heads, cfg.pool, cfg.mlp_ratio, cfg.dwconv_kernel) for _ in range(cfg.n_blocks)
+            SelfBlock(cfg.d_model, cfg.n_heads, cfg.pool, cfg.mlp_ratio, cfg.dwconv_kernel)
+            for _ in range(cfg.n_blocks)
         )
         self.cross_blocks = nn.ModuleList(CrossBlock(cfg) for _ in range(cfg.n_blocks))
 
-    def forward(self, f0: torch.Tensor, f1: torch.Tensor, mask0: torch.Tensor | None,
-                mask1: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor, list[dict]]:
+    def forward(
+        self, f0: torch.Tensor, f1: torch.Tensor, mask0: torch.Tensor | None, mask1: torch.Tensor | None
+    ) -> tuple[torch.Tensor, torch.Tensor, list[dict]]:
         """``f0`` (B, C, H0, W0), ``f1`` (B, C, H1, W1) at 1/8. Returns updated maps and per cross block a
         dict with keys ``flow0``, ``log_sigma0``, ``affine0``, ``fusion0`` (image 0 -> 1) and ``...1``."""
         infos = []

@@ -14,9 +14,22 @@ from .errors import UserError
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 
 #: Config fields that change tensor shapes or the computation: a file must agree on them.
-ARCH_FIELDS = ("backbone", "d_model", "fine_dim", "n_blocks", "n_heads", "mlp_ratio", "dwconv_kernel",
-               "flow_hidden", "window", "patch_factor", "fine_window", "fine_hidden", "use_local_attention",
-               "use_selective_fusion")
+ARCH_FIELDS = (
+    "backbone",
+    "d_model",
+    "fine_dim",
+    "n_blocks",
+    "n_heads",
+    "mlp_ratio",
+    "dwconv_kernel",
+    "flow_hidden",
+    "window",
+    "patch_factor",
+    "fine_window",
+    "fine_hidden",
+    "use_local_attention",
+    "use_selective_fusion",
+)
 
 
 def default_weights_path(variant: str) -> Path:
@@ -28,8 +41,10 @@ def save_weights(model: torch.nn.Module, path: str | os.PathLike, extra_metadata
     from safetensors.torch import save_file
 
     path = Path(path)
-    state = {k: (v.detach().half() if v.is_floating_point() else v.detach()).contiguous().cpu()
-             for k, v in model.state_dict().items()}
+    state = {
+        k: (v.detach().half() if v.is_floating_point() else v.detach()).contiguous().cpu()
+        for k, v in model.state_dict().items()
+    }
     meta = {"format": "affineformer", "config": json.dumps(model.config.to_dict())}
     meta.update({k: str(v) for k, v in (extra_metadata or {}).items()})
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -37,6 +52,7 @@ def save_weights(model: torch.nn.Module, path: str | os.PathLike, extra_metadata
     os.close(fd)
     try:
         save_file(state, tmp, metadata=meta)
+        os.chmod(tmp, 0o644)  # mkstemp creates 0600 files
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
@@ -45,7 +61,7 @@ def save_weights(model: torch.nn.Module, path: str | os.PathLike, extra_metadata
 
 
 def read_state_dict(path: str | os.PathLike) -> tuple[dict[str, torch.Tensor], dict]:
-    """State dict and config dict (may be empty) from a ``.safetensors`` file or a torch/Lightning checkpoint."""
+    """State dict and config dict (may be empty) of a ``.safetensors`` file or a torch/Lightning ckpt."""
     path = Path(path)
     if not path.is_file():
         raise UserError(f"weights file not found: {path}")
@@ -57,16 +73,26 @@ def read_state_dict(path: str | os.PathLike) -> tuple[dict[str, torch.Tensor], d
                 meta = f.metadata() or {}
                 state = {k: f.get_tensor(k) for k in f.keys()}
         except Exception as exc:  # safetensors raises several types for corrupt files
-            raise UserError(f"cannot read weights file {path}: not a valid safetensors file ({type(exc).__name__})") from None
+            raise UserError(
+                f"cannot read weights file {path}: not a valid safetensors file ({type(exc).__name__})"
+            ) from None
         cfg = json.loads(meta["config"]) if "config" in meta else {}
         return state, cfg
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:
-        raise UserError(f"cannot read weights file {path}: not a valid checkpoint ({type(exc).__name__})") from None
+        raise UserError(
+            f"cannot read weights file {path}: not a valid checkpoint ({type(exc).__name__})"
+        ) from None
     if isinstance(obj, dict) and "state_dict" in obj:
-        cfg = obj.get("hyper_parameters", {}).get("model_config", {}) if isinstance(obj.get("hyper_parameters"), dict) else {}
-        obj = {k.removeprefix("model."): v for k, v in obj["state_dict"].items() if k.startswith("model.")} or obj["state_dict"]
+        cfg = (
+            obj.get("hyper_parameters", {}).get("model_config", {})
+            if isinstance(obj.get("hyper_parameters"), dict)
+            else {}
+        )
+        obj = {
+            k.removeprefix("model."): v for k, v in obj["state_dict"].items() if k.startswith("model.")
+        } or obj["state_dict"]
         return obj, cfg
     if not isinstance(obj, dict):
         raise UserError(f"cannot read weights file {path}: unexpected content")

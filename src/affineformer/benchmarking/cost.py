@@ -55,33 +55,50 @@ def count_gmacs(model: torch.nn.Module, h: int, w: int) -> float:
     return counter.get_total_flops() / 2e9
 
 
+def _vm_hwm_mb() -> float:
+    """Peak resident set of this process image (``VmHWM``; unlike ``ru_maxrss`` it is not inherited
+    from the parent across fork + exec)."""
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    raise RuntimeError("VmHWM not available")
+
+
 def peak_memory_mb(name: str, h: int, w: int) -> float:
-    """Peak RSS growth (MB) of one forward pass, measured in a fresh process."""
+    """Peak RSS growth (MB) of one forward pass, measured in a fresh process (Linux)."""
     code = (
-        "import resource, torch, sys; sys.path.insert(0, '.');"
-        "from affineformer.benchmarking.cost import make_model, make_batch;"
+        "import torch;"
+        "from affineformer.benchmarking.cost import make_model, make_batch, _vm_hwm_mb;"
         f"m = make_model({name!r}); b = make_batch({h}, {w});"
-        "base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss;"
-        "torch.set_grad_enabled(False); m(b);"
-        "print((resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - base) / 1024)"
+        "base = _vm_hwm_mb(); torch.set_grad_enabled(False); m(b);"
+        "print(_vm_hwm_mb() - base)"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     return float(out.stdout.strip().splitlines()[-1])
 
 
-def run(models: list[str], repeats: int, latency_hw: tuple[int, int], flops_sizes: list[tuple[int, int]],
-        threads: int | None, memory: bool) -> list[dict]:
+def run(
+    models: list[str],
+    repeats: int,
+    latency_hw: tuple[int, int],
+    flops_sizes: list[tuple[int, int]],
+    threads: int | None,
+    memory: bool,
+) -> list[dict]:
     if threads:
         torch.set_num_threads(threads)
     built = {n: make_model(n) for n in models}
-    rows = {n: {"model": n, "params_m": sum(p.numel() for p in m.parameters()) / 1e6} for n, m in built.items()}
+    rows = {
+        n: {"model": n, "params_m": sum(p.numel() for p in m.parameters()) / 1e6} for n, m in built.items()
+    }
     for n, m in built.items():
         for h, w in flops_sizes:
             rows[n][f"gmacs_{w}x{h}"] = count_gmacs(m, h, w)
     batch = make_batch(*latency_hw)
     times: dict[str, list[float]] = {n: [] for n in models}
     with torch.inference_mode():
-        for n, m in built.items():  # warm-up
+        for m in built.values():  # warm-up
             m(batch)
         for _ in range(repeats):  # interleaved, so drift affects every model alike
             for n, m in built.items():
@@ -105,9 +122,15 @@ def format_table(rows: list[dict], latency_hw: tuple[int, int]) -> str:
     for r in rows:
         p = PAPER.get(r["model"].replace(" channels-last", ""), {})
         vals = [f"{r[k]:.3g}" if isinstance(r[k], float) else str(r[k]) for k in keys]
-        lines.append(f"| {r['model']} | " + " | ".join(vals) + f" | {p.get('params_m', '')} | {p.get('gmacs_1152', '')} |")
-    lines.append(f"(latency: median CPU forward at {latency_hw[1]}x{latency_hw[0]}, torch threads = "
-                 f"{torch.get_num_threads()})")
+        lines.append(
+            f"| {r['model']} | "
+            + " | ".join(vals)
+            + f" | {p.get('params_m', '')} | {p.get('gmacs_1152', '')} |"
+        )
+    lines.append(
+        f"(latency: median CPU forward at {latency_hw[1]}x{latency_hw[0]}, torch threads = "
+        f"{torch.get_num_threads()})"
+    )
     return "\n".join(lines)
 
 
@@ -126,14 +149,19 @@ def main(argv: list[str] | None = None) -> int:
         w, h = (int(v) for v in s.lower().split("x"))
         return h, w
 
-    rows = run([m.strip() for m in args.models.split(",")], args.repeats, hw(args.latency_size),
-               [hw(s) for s in args.flops_sizes.split(",")], args.threads, not args.no_memory)
+    rows = run(
+        [m.strip() for m in args.models.split(",")],
+        args.repeats,
+        hw(args.latency_size),
+        [hw(s) for s in args.flops_sizes.split(",")],
+        args.threads,
+        not args.no_memory,
+    )
     print(format_table(rows, hw(args.latency_size)))
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=2)
     return 0
-
 
 
 if __name__ == "__main__":

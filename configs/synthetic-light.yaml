@@ -1,0 +1,62 @@
+# AffineFormer-L on synthetic 3D scenes (exact depth and poses, procedural textures) mixed with
+# random homographies of photographs; small enough for a CPU:
+#   affineformer train --config configs/synthetic-light.yaml --output runs/synth --max-steps 40
+# The homography part reads the training split (train.txt) of the photos in ${AFFINEFORMER_PHOTOS} (default
+# ~/.cache/affineformer/photos, what scripts/fetch_training_photos.py writes); it is optional: without
+# the photos the run trains on the synthetic scenes alone.
+model:
+  variant: light
+data:
+  batch_size: 2
+  num_workers: 0
+  samples_per_epoch: 400
+  train:
+    - type: synthetic
+      weight: 2.0
+      length: 100000
+      seed: 0
+      size: [256, 256]
+      difficulty: [0.0, 0.6]
+      supersample: 2
+      photometric: true
+    - type: homography
+      weight: 1.0
+      optional: true
+      file_list: ${AFFINEFORMER_PHOTOS:-~/.cache/affineformer/photos}/train.txt  # the manifest's training split
+      size: [256, 256]
+      length: 10000
+      crop_scale: [1.0, 3.0]
+      homography: {max_angle: 20.0, scale: [0.8, 1.25], max_perspective: 0.1}
+  val:
+    - type: synthetic
+      length: 16
+      seed: 12345
+      size: [256, 256]
+      difficulty: 0.4
+      texture_split: val
+loss:
+  lambda_cs: 1.0
+  lambda_flow: 0.1
+  fine_max_matches: 512
+  fine_min_gt: 128
+optim:
+  lr: 1.0e-3
+  weight_decay: 0.1
+  warmup: 10
+  warmup_unit: step
+  warmup_start_ratio: 0.1
+  milestones: [8, 12, 16, 20, 24]
+  milestone_unit: epoch
+  gamma: 0.5
+  interval: step
+trainer:
+  max_epochs: 30
+  accelerator: auto
+  devices: 1
+  precision: auto                # fp32 on CPU, bf16-mixed on GPU
+  gradient_clip_val: 0.5
+  log_every_n_steps: 5
+  checkpoint_every_n_steps: 20
+  keep_checkpoints: 2
+  val_every_n_steps: 200
+  limit_val_batches: 8
