@@ -397,3 +397,29 @@ def test_bench_cost_arguments_are_forwarded():
     assert args.func is bench.run
     assert bench.cost_argv(args) == ["--models", "affineformer-light", "--repeats", "2", "--no-memory"]
     assert bench.cost_argv(cli.build_parser().parse_args(["bench", "cost"])) == []
+
+
+def test_homography_transfer_error_and_correct_count():
+    from affineformer.evaluation.runner import homography_transfer_error
+
+    H = np.array([[2.0, 0.0, 10.0], [0.0, 2.0, -4.0], [0.0, 0.0, 1.0]])
+    k0 = np.array([[0.0, 0.0], [5.0, 5.0], [1.0, 2.0]])
+    k1 = np.array([[10.0, -4.0], [20.0, 8.0], [12.0, 0.0]])  # exact, 2 px off, 0 px off... see below
+    err = homography_transfer_error(H, k0, k1)
+    assert np.allclose(err, [0.0, 2.0, 0.0])
+    assert np.sum(err < 3.0) == 3 and homography_transfer_error(H, k0[:0], k1[:0]).shape == (0,)
+
+
+def test_image_list_data_root_skips_masks(tmp_path):
+    import cv2
+
+    from affineformer.evaluation.benchmarks import image_files
+
+    (tmp_path / "p").mkdir()
+    for name in ("a.jpg", "b.jpg", "b_mask.png"):
+        cv2.imwrite(str(tmp_path / "p" / name), np.full((16, 16), 128, np.uint8))
+    (tmp_path / "held.txt").write_text("p/b.jpg\np/b_mask.png\n")
+    assert [f.name for f in image_files(tmp_path / "held.txt")] == ["b.jpg"]
+    assert [f.name for f in image_files(tmp_path / "p")] == ["a.jpg", "b.jpg"]
+    with pytest.raises(UserError):
+        image_files(tmp_path / "missing.txt")

@@ -4,7 +4,7 @@ from .errors import UserError
 
 __version__ = "0.1.0"
 
-__all__ = ["UserError", "__version__", "build_model"]
+__all__ = ["Matcher", "UserError", "__version__", "build_model"]
 
 
 def __getattr__(name: str):  # lazy imports keep `import affineformer` light

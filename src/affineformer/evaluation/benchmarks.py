@@ -346,6 +346,28 @@ class HPatches(Benchmark):
 # ----------------------------------------------------------------------------- synthetic
 
 
+def image_files(data_root: str | Path) -> list[Path]:
+    """Images of a folder (recursive) or of a ``.txt`` list of paths relative to the list's folder
+    (e.g. the photo manifest's ``heldout.txt``); files named ``*_mask.*`` are skipped."""
+    from ..data.common import find_images
+
+    root = Path(data_root).expanduser()
+    if root.suffix == ".txt":
+        if not root.is_file():
+            raise UserError(f"image list not found: {root}")
+        names = [ln.strip() for ln in root.read_text().splitlines() if ln.strip()]
+        files = [root.parent / n for n in names]
+        missing = [f for f in files if not f.is_file()]
+        if missing:
+            raise UserError(f"{len(missing)} image(s) of {root} are missing, e.g. {missing[0]}")
+    else:
+        files = find_images(root)
+    files = [f for f in files if not f.stem.endswith("_mask")]
+    if not files:
+        raise UserError(f"no images under {data_root}")
+    return files
+
+
 def synthetic_difficulties(n: int) -> np.ndarray:
     """Graded difficulty of the ``n`` synthetic pairs: 0.05 (easy) to 1.0 (hard), in list order."""
     return np.linspace(0.05, 1.0, n)
@@ -510,11 +532,7 @@ class SyntheticHomography(Benchmark):
         self.difficulty = synthetic_difficulties(num_pairs)
         self.files: list[Path] | None = None
         if data_root is not None:
-            from ..data.common import find_images
-
-            self.files = find_images(data_root)
-            if not self.files:
-                raise UserError(f"no images under {data_root}")
+            self.files = image_files(data_root)
         super().__init__(list(range(num_pairs)), max_pairs)
 
     def load(self, key: int) -> HomographyPair:

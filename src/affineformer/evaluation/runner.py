@@ -53,7 +53,23 @@ class MethodRecord:
     precision: dict[float, list[float]] = field(default_factory=lambda: {t: [] for t in PRECISION_THRESHOLDS})
     num_matches: list[int] = field(default_factory=list)
     num_inliers: list[int] = field(default_factory=list)
+    num_correct: list[int] = field(default_factory=list)  # homography: matches within 3 px of the GT
     seconds: list[float] = field(default_factory=list)
+
+
+#: A homography match is correct when the GT homography maps its point 0 within this many pixels of point 1.
+CORRECT_PX = 3.0
+
+
+def homography_transfer_error(H: np.ndarray, k0: np.ndarray, k1: np.ndarray) -> np.ndarray:
+    """``|| H k0 - k1 ||`` in pixels for matches ``(K, 2)`` (inf where H sends a point to infinity)."""
+    if len(k0) == 0:
+        return np.zeros(0)
+    p = np.concatenate([k0, np.ones((len(k0), 1))], axis=1) @ np.asarray(H, np.float64).T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        proj = p[:, :2] / p[:, 2:3]
+    err = np.linalg.norm(proj - k1, axis=1)
+    return np.where(np.isfinite(err), err, np.inf)
 
 
 def _top_k(kpts0, kpts1, scores, k: int | None):
@@ -97,6 +113,7 @@ def evaluate_pair(
         H = metrics.estimate_homography(k0, k1, cfg.estimator, cfg.homography_threshold_px, cfg.confidence)
         h, w = pair.image0.shape[:2]
         rec.errors.append(metrics.corner_error(H, pair.H_0to1, w, h))
+        rec.num_correct.append(int(np.sum(homography_transfer_error(pair.H_0to1, k0, k1) < CORRECT_PX)))
 
 
 def evaluate(benchmark: Benchmark, methods: Sequence[Method], cfg: EvalConfig, progress: bool = True) -> dict:
@@ -134,7 +151,8 @@ def summarise(benchmark: Benchmark, records: dict[str, MethodRecord], cfg: EvalC
 
     ``{"benchmark", "task", "num_pairs", "config", "methods": {name: {...}}}``; pose methods have
     ``auc@5``, ``auc@10``, ``auc@20`` (percent), ``precision@5e-4``, ``precision@1e-4`` (percent),
-    homography methods ``auc@1px``, ``auc@3px``, ``auc@5px``, ``auc@10px``; both have
+    homography methods ``auc@1px``, ``auc@3px``, ``auc@5px``, ``auc@10px`` and ``correct@3px`` (mean
+    number of matches within 3 px of the ground-truth homography); both have
     ``num_matches`` (mean), ``seconds_per_pair`` (mean), ``failed`` (count) and ``per_pair``
     (``pair``, ``error``, ``num_matches``, ``seconds`` and, for pose, ``rot_error``, ``trans_error``).
     """
@@ -151,6 +169,7 @@ def summarise(benchmark: Benchmark, records: dict[str, MethodRecord], cfg: EvalC
         else:
             for t, v in metrics.error_auc(errs, metrics.HOMOGRAPHY_THRESHOLDS).items():
                 m[f"auc@{t:g}px"] = 100.0 * v
+            m["correct@3px"] = float(np.mean(rec.num_correct)) if rec.num_correct else 0.0
         m["num_matches"] = float(np.mean(rec.num_matches)) if rec.num_matches else 0.0
         m["seconds_per_pair"] = float(np.mean(rec.seconds)) if rec.seconds else 0.0
         m["failed"] = int(np.sum(~np.isfinite(errs)))
@@ -166,6 +185,8 @@ def summarise(benchmark: Benchmark, records: dict[str, MethodRecord], cfg: EvalC
                 row["rot_error"] = _finite_or_none(rec.rot_errors[i])
                 row["trans_error"] = _finite_or_none(rec.trans_errors[i])
                 row["num_inliers"] = rec.num_inliers[i]
+            else:
+                row["num_correct"] = rec.num_correct[i]
             per_pair.append(row)
         m["per_pair"] = per_pair
         out_methods[name] = m
@@ -203,6 +224,7 @@ def format_table(results: dict) -> str:
             ("AUC@3px", "auc@3px"),
             ("AUC@5px", "auc@5px"),
             ("AUC@10px", "auc@10px"),
+            ("ok@3px", "correct@3px"),
         ]
     cols += [("#matches", "num_matches"), ("failed", "failed"), ("s/pair", "seconds_per_pair")]
     names = list(results["methods"])
@@ -221,7 +243,7 @@ def format_table(results: dict) -> str:
             v = m[k]
             if k == "failed":
                 cells.append(f"{int(v):>10d}")
-            elif k == "num_matches":
+            elif k in ("num_matches", "correct@3px"):
                 cells.append(f"{v:>10.0f}")
             elif k == "seconds_per_pair":
                 cells.append(f"{v:>10.3f}")
