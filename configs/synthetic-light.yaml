@@ -1,7 +1,8 @@
 # AffineFormer-L on synthetic 3D scenes (exact depth and poses, procedural textures) mixed with
 # random homographies of photographs; small enough for a CPU:
 #   affineformer train --config configs/synthetic-light.yaml --output runs/synth --max-steps 40
-# The homography part reads the training split (train.txt) of the photos in ${AFFINEFORMER_PHOTOS} (default
+# The photo parts read the permissive training split (train-permissive.txt) of the photos in
+# ${AFFINEFORMER_PHOTOS} (default
 # ~/.cache/affineformer/photos, what scripts/fetch_training_photos.py writes); it is optional: without
 # the photos the run trains on the synthetic scenes alone.
 model:
@@ -11,18 +12,30 @@ data:
   num_workers: 0
   samples_per_epoch: 400
   train:
-    - type: synthetic
-      weight: 2.0
+    - type: synthetic            # procedural textures: no download needed
+      weight: 1.0
       length: 100000
       seed: 0
       size: [256, 256]
       difficulty: [0.0, 0.6]
       supersample: 2
       photometric: true
+    - type: synthetic            # the same scenes textured with the training photos
+      weight: 1.0
+      optional: true
+      length: 100000
+      seed: 1
+      size: [256, 256]
+      difficulty: [0.0, 0.6]
+      supersample: 2
+      photometric: true
+      texture_dir: ${AFFINEFORMER_PHOTOS:-~/.cache/affineformer/photos}/train-permissive.txt
+      texture_split: all         # the list is already the training split
     - type: homography
       weight: 1.0
       optional: true
-      file_list: ${AFFINEFORMER_PHOTOS:-~/.cache/affineformer/photos}/train.txt  # the manifest's training split
+      # the manifest's training split without copyleft licences (docs/weights.md)
+      file_list: ${AFFINEFORMER_PHOTOS:-~/.cache/affineformer/photos}/train-permissive.txt
       size: [256, 256]
       length: 10000
       crop_scale: [1.0, 3.0]

@@ -12,7 +12,8 @@ Offline-friendly: everything comes from Debian packages (``apt-get download``) a
    with transparent sky also get a ``*_mask.png``, 255 = real pixel),
 5. writes ``CACHE/manifest.json`` (one entry per file: source package, version, licence,
    copyright holder, original path, sha256 of original and output, split) and
-   ``CACHE/train.txt`` / ``CACHE/heldout.txt``.
+   ``CACHE/train.txt`` / ``CACHE/heldout.txt``, and ``CACHE/train-permissive.txt`` (the training split
+   without copyleft licences, used for the shipped weights).
 
 Split rule (deterministic, whole source images never split): every source image (or panorama) is a
 *group* ``<package>/<name>``; a group is held out when ``int(sha256("affineformer-photos-v1:" +
@@ -822,6 +823,10 @@ def main(argv: list[str] | None = None) -> int:
     for split in ("train", "heldout"):
         lines = "".join(e["file"] + "\n" for e in entries if e["split"] == split)
         _write_if_changed(os.path.join(cache, f"{split}.txt"), lines.encode())
+    # the training split without copyleft licences (GPL, CC-BY-SA): what the shipped weights use, since
+    # whether weights trained on copyleft images are a derivative work is unsettled
+    lines = "".join(e["file"] + "\n" for e in entries if e["split"] == "train" and not e["copyleft"])
+    _write_if_changed(os.path.join(cache, "train-permissive.txt"), lines.encode())
 
     total = sum(e["bytes"] for e in entries)
     log("\nsource                          files groups train heldout      MB")

@@ -152,8 +152,8 @@ def file_texture(path: str | Path, size: int = TEXTURE_SIZE) -> np.ndarray:
 
 
 class TextureSource:
-    """Draws textures for scenes: from image files under ``folder`` (or a list of image files,
-    split by file name) or procedurally, restricted to ``split`` ("train", "val", "all") with a
+    """Draws textures for scenes: from image files under ``folder`` (or a list of image files, or a
+    ``.txt`` file listing them relative to its folder; lists are split by file name) or procedurally, restricted to ``split`` ("train", "val", "all") with a
     ``holdout`` fraction held out for "val".
 
     Keeps a small per-instance cache of generated textures (``cache_size`` entries).
@@ -172,6 +172,13 @@ class TextureSource:
         self.split, self.holdout, self.size, self.cache_size = split, holdout, size, cache_size
         in_split("probe", split, holdout)  # validates the split name
         self.files: list[Path] | None = None
+        if isinstance(folder, str | Path) and str(folder).endswith(".txt"):
+            # a list file (e.g. the photo manifest's train-permissive.txt): paths relative to its folder
+            lst = Path(folder).expanduser()
+            if not lst.is_file():
+                raise UserError(f"texture list not found: {lst}")
+            names = [ln.strip() for ln in lst.read_text().splitlines() if ln.strip()]
+            folder = [lst.parent / n for n in names if not Path(n).stem.endswith("_mask")]
         if isinstance(folder, list | tuple):  # explicit list of image files, split by file name
             self.files = [Path(p) for p in folder if in_split(Path(p).name, split, holdout)]
             missing = [p for p in self.files if not p.is_file()]
