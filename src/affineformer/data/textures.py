@@ -153,7 +153,8 @@ def file_texture(path: str | Path, size: int = TEXTURE_SIZE) -> np.ndarray:
 
 class TextureSource:
     """Draws textures for scenes: from image files under ``folder`` (or a list of image files, or a
-    ``.txt`` file listing them relative to its folder; lists are split by file name) or procedurally, restricted to ``split`` ("train", "val", "all") with a
+    ``.txt`` file listing them relative to its folder; lists are split by file name) or
+    procedurally, restricted to ``split`` ("train", "val", "all") with a
     ``holdout`` fraction held out for "val".
 
     Keeps a small per-instance cache of generated textures (``cache_size`` entries).
