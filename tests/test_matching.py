@@ -55,3 +55,15 @@ def test_dual_softmax_is_finite_in_half_precision_inputs():
         f0, f0, 10.0, torch.ones(1, 16, dtype=torch.bool), torch.ones(1, 16, dtype=torch.bool)
     )
     assert sim.dtype == torch.float32 and torch.isfinite(dual_softmax(sim)).all()
+
+
+def test_inplace_dual_softmax_equals_out_of_place():
+    g = torch.Generator().manual_seed(3)
+    sim = torch.randn(2, 20, 30, generator=g) * 5
+    m0 = torch.ones(2, 20, dtype=torch.bool)
+    m1 = torch.ones(2, 30, dtype=torch.bool)
+    m1[1, 25:] = False
+    ref = dual_softmax(sim.masked_fill(~(m0[:, :, None] & m1[:, None, :]), torch.finfo(sim.dtype).min), m0, m1)
+    buf = sim.masked_fill(~(m0[:, :, None] & m1[:, None, :]), torch.finfo(sim.dtype).min)
+    out = dual_softmax(buf, m0, m1, inplace=True)
+    assert out.data_ptr() == buf.data_ptr() and torch.allclose(out, ref, atol=1e-6)

@@ -27,18 +27,22 @@ def similarity_matrix(
     return sim
 
 
-def dual_softmax(
-    sim: torch.Tensor, mask0: torch.Tensor | None = None, mask1: torch.Tensor | None = None
-) -> torch.Tensor:
+def dual_softmax(sim: torch.Tensor, mask0: torch.Tensor | None = None, mask1: torch.Tensor | None = None,
+                 inplace: bool = False) -> torch.Tensor:
     """Assignment ``S = softmax_rows(C) * softmax_cols(C)`` ``(B, N, M)``; zero on masked pairs.
 
-    Computed as ``exp(2 C - lse_rows - lse_cols)``: one N x M temporary fewer than two softmaxes.
+    Computed as ``exp(2 C - lse_rows - lse_cols)``. With ``inplace`` (inference, no autograd) ``sim`` is
+    overwritten by the result: one N x M buffer instead of three at 1152x1152 (1.7 GB each in fp32).
     """
     lse_r = torch.logsumexp(sim, dim=2, keepdim=True)
     lse_c = torch.logsumexp(sim, dim=1, keepdim=True)
-    conf = torch.exp(2.0 * sim - lse_r - lse_c)
+    if inplace:
+        conf = sim.mul_(2.0).sub_(lse_r).sub_(lse_c).exp_()
+    else:
+        conf = torch.exp(2.0 * sim - lse_r - lse_c)
     if mask0 is not None and mask1 is not None and not (mask0.all() and mask1.all()):
-        conf = conf * (mask0[:, :, None] & mask1[:, None, :])
+        valid = mask0[:, :, None] & mask1[:, None, :]
+        conf = conf.mul_(valid) if inplace else conf * valid
     return conf
 
 

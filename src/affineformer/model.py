@@ -86,11 +86,12 @@ class AffineFormer(nn.Module):
         c1, f1 = self.backbone(img1)
         return c0, c1, f0, f1
 
-    def extract(self, batch: dict) -> dict:
+    def extract(self, batch: dict, keep_sim: bool = True) -> dict:
         """Dense outputs used for supervision (keys in docs/conventions.md).
 
         Args: ``batch`` with ``image0``/``image1`` (B, 1, H, W) in [0, 1], optional ``mask0``/``mask1``
-        (B, H, W) bool (True = real pixel).
+        (B, H, W) bool (True = real pixel). ``keep_sim=False`` (inference without autograd) drops
+        ``sim_matrix`` and computes the assignment in its buffer, saving two N x M buffers.
         """
         _check_image("image0", batch["image0"])
         _check_image("image1", batch["image1"])
@@ -110,6 +111,8 @@ class AffineFormer(nn.Module):
         feat_c0, feat_c1 = c0.flatten(2).transpose(1, 2), c1.flatten(2).transpose(1, 2)
         mask0_c, mask1_c = m0.flatten(1), m1.flatten(1)
         sim = similarity_matrix(feat_c0, feat_c1, self.config.temperature, mask0_c, mask1_c)
+        inplace = not keep_sim and not torch.is_grad_enabled()
+        conf = dual_softmax(sim, mask0_c, mask1_c, inplace=inplace)
         return {
             "feat_c0": feat_c0,
             "feat_c1": feat_c1,
@@ -121,8 +124,8 @@ class AffineFormer(nn.Module):
             "hw1_f": tuple(f1.shape[-2:]),
             "mask0_c": mask0_c,
             "mask1_c": mask1_c,
-            "sim_matrix": sim,
-            "conf_matrix": dual_softmax(sim, mask0_c, mask1_c),
+            "sim_matrix": None if inplace else sim,
+            "conf_matrix": conf,
             "flows": infos,
             "image_hw0": tuple(batch["image0"].shape[-2:]),
             "image_hw1": tuple(batch["image1"].shape[-2:]),
@@ -153,7 +156,7 @@ class AffineFormer(nn.Module):
             a new dict: ``keypoints0``, ``keypoints1`` (K, 2) float pixels (x, y) of the input images,
             ``confidence`` (K,), ``batch_indexes`` (K,) long.
         """
-        feats = self.extract(batch)
+        feats = self.extract(batch, keep_sim=False)
         cfg = self.config
         mt = mutual_nearest_matches(
             feats["conf_matrix"],
