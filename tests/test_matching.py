@@ -63,7 +63,9 @@ def test_inplace_dual_softmax_equals_out_of_place():
     m0 = torch.ones(2, 20, dtype=torch.bool)
     m1 = torch.ones(2, 30, dtype=torch.bool)
     m1[1, 25:] = False
-    ref = dual_softmax(sim.masked_fill(~(m0[:, :, None] & m1[:, None, :]), torch.finfo(sim.dtype).min), m0, m1)
+    ref = dual_softmax(
+        sim.masked_fill(~(m0[:, :, None] & m1[:, None, :]), torch.finfo(sim.dtype).min), m0, m1
+    )
     buf = sim.masked_fill(~(m0[:, :, None] & m1[:, None, :]), torch.finfo(sim.dtype).min)
     out = dual_softmax(buf, m0, m1, inplace=True)
     assert out.data_ptr() == buf.data_ptr() and torch.allclose(out, ref, atol=1e-6)

@@ -27,8 +27,12 @@ def similarity_matrix(
     return sim
 
 
-def dual_softmax(sim: torch.Tensor, mask0: torch.Tensor | None = None, mask1: torch.Tensor | None = None,
-                 inplace: bool = False) -> torch.Tensor:
+def dual_softmax(
+    sim: torch.Tensor,
+    mask0: torch.Tensor | None = None,
+    mask1: torch.Tensor | None = None,
+    inplace: bool = False,
+) -> torch.Tensor:
     """Assignment ``S = softmax_rows(C) * softmax_cols(C)`` ``(B, N, M)``; zero on masked pairs.
 
     Computed as ``exp(2 C - lse_rows - lse_cols)``. With ``inplace`` (inference, no autograd) ``sim`` is
