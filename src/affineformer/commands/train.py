@@ -34,6 +34,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--config", metavar="YAML", help="training recipe (see configs/)")
     p.add_argument("--output", required=True, metavar="DIR", help="run folder: checkpoints, logs, config")
     p.add_argument("--max-steps", type=int, metavar="N", help="total optimizer steps (overrides the config)")
+    p.add_argument("--max-minutes", type=float, metavar="MIN",
+                   help="wall-clock budget: stop cleanly after MIN minutes (checkpoint written)")
     p.add_argument("--resume", action="store_true", help="continue from DIR/checkpoints/last.ckpt")
     p.add_argument("--devices", metavar="N", help="devices per node (int or 'auto'; default from the config)")
     p.add_argument("--num-nodes", type=int, metavar="M", help="number of nodes for DDP")
@@ -83,6 +85,10 @@ def run(args: argparse.Namespace) -> int:
         if args.max_steps < 1:
             raise UserError("--max-steps must be >= 1")
         changes["max_steps"] = args.max_steps
+    if args.max_minutes is not None:
+        if args.max_minutes <= 0:
+            raise UserError("--max-minutes must be > 0")
+        changes["max_minutes"] = args.max_minutes
     devices = _devices(args.devices)
     if devices is not None:
         changes["devices"] = devices

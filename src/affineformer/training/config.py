@@ -284,6 +284,7 @@ class TrainerSection:
 
     max_epochs: int = 30
     max_steps: int = -1
+    max_minutes: float | None = None  # wall-clock budget: stop cleanly (and write last.ckpt) after it
     accelerator: str = "auto"
     devices: int | str = 1
     num_nodes: int = 1

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import warnings
+from datetime import timedelta
 from pathlib import Path
 
 from ..errors import UserError
@@ -127,6 +128,7 @@ def build_trainer(cfg: TrainConfig, output: Path):
         strategy=_strategy(cfg, accelerator, t.devices, t.num_nodes),
         precision=resolve_precision(t.precision, accelerator),
         max_epochs=t.max_epochs, max_steps=t.max_steps,
+        max_time=None if t.max_minutes is None else timedelta(minutes=t.max_minutes),
         gradient_clip_val=t.gradient_clip_val, accumulate_grad_batches=t.accumulate_grad_batches,
         log_every_n_steps=t.log_every_n_steps, callbacks=callbacks, logger=_loggers(output, cfg),
         enable_progress_bar=t.progress_bar, use_distributed_sampler=False,
