@@ -20,11 +20,24 @@ def similarity_matrix(
     (finite, so rows that are entirely masked give a uniform softmax rather than NaN).
     """
     c = feat0.shape[-1]
-    sim = torch.einsum("bnc,bmc->bnm", feat0.float(), feat1.float()) * (temperature / c)
+    sim = torch.einsum("bnc,bmc->bnm", feat0.float(), feat1.float() * (temperature / c))
     if mask0 is not None and mask1 is not None and not (mask0.all() and mask1.all()):
-        valid = mask0[:, :, None] & mask1[:, None, :]
-        sim = sim.masked_fill(~valid, torch.finfo(sim.dtype).min)
+        # in place, rows then columns: no second N x M buffer and no N x M bool mask (einsum's backward
+        # needs its inputs only, so this is safe under autograd)
+        low = torch.finfo(sim.dtype).min
+        sim.masked_fill_(~mask0[:, :, None], low).masked_fill_(~mask1[:, None, :], low)
     return sim
+
+
+def _logsumexp_lean(x: torch.Tensor, dim: int, chunk: int = 2048) -> torch.Tensor:
+    """``logsumexp`` over ``dim`` of a ``(B, N, M)`` tensor, computed over slices along the other
+    axis so that the exp temporary is ``chunk`` rows/columns wide instead of N x M (inference)."""
+    other = 2 if dim == 1 else 1
+    parts = [
+        torch.logsumexp(x.narrow(other, k, min(chunk, x.shape[other] - k)), dim=dim, keepdim=True)
+        for k in range(0, x.shape[other], chunk)
+    ]
+    return torch.cat(parts, dim=other)
 
 
 def dual_softmax(
@@ -36,17 +49,21 @@ def dual_softmax(
     """Assignment ``S = softmax_rows(C) * softmax_cols(C)`` ``(B, N, M)``; zero on masked pairs.
 
     Computed as ``exp(2 C - lse_rows - lse_cols)``. With ``inplace`` (inference, no autograd) ``sim`` is
-    overwritten by the result: one N x M buffer instead of three at 1152x1152 (1.7 GB each in fp32).
+    overwritten by the result and the log-sum-exps run on slices: one N x M buffer in all instead of
+    four (1.7 GB each in fp32 at 1152x1152).
     """
-    lse_r = torch.logsumexp(sim, dim=2, keepdim=True)
-    lse_c = torch.logsumexp(sim, dim=1, keepdim=True)
     if inplace:
+        lse_r, lse_c = _logsumexp_lean(sim, 2), _logsumexp_lean(sim, 1)
         conf = sim.mul_(2.0).sub_(lse_r).sub_(lse_c).exp_()
     else:
+        lse_r = torch.logsumexp(sim, dim=2, keepdim=True)
+        lse_c = torch.logsumexp(sim, dim=1, keepdim=True)
         conf = torch.exp(2.0 * sim - lse_r - lse_c)
     if mask0 is not None and mask1 is not None and not (mask0.all() and mask1.all()):
-        valid = mask0[:, :, None] & mask1[:, None, :]
-        conf = conf.mul_(valid) if inplace else conf * valid
+        if inplace:
+            conf.masked_fill_(~mask0[:, :, None], 0.0).masked_fill_(~mask1[:, None, :], 0.0)
+        else:
+            conf = conf * mask0[:, :, None] * mask1[:, None, :]
     return conf
 
 
