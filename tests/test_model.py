@@ -180,3 +180,19 @@ def test_tiny_images_are_rejected(light):
 def test_package_exports_build_model():
     assert affineformer.build_model is build_model
     assert math.isclose(build_model("light", weights=None).fine_radius_px, 4.0)
+
+
+def test_shipped_light_weights_load_by_default():
+    import warnings
+
+    from affineformer.weights import default_weights_path, read_state_dict
+
+    path = default_weights_path("light")
+    assert path.is_file(), "the package ships light weights"
+    state, cfg = read_state_dict(path)
+    assert cfg["variant"] == "light" and all(v.dtype != torch.float32 for v in state.values())  # fp16 file
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no "random initialisation" warning
+        model = build_model("light")
+    w = model.state_dict()["refiner.head.weight"]
+    assert torch.equal(w, state["refiner.head.weight"].float()) and w.abs().sum() > 0  # trained, not zero-init
