@@ -195,4 +195,5 @@ def test_shipped_light_weights_load_by_default():
         warnings.simplefilter("error")  # no "random initialisation" warning
         model = build_model("light")
     w = model.state_dict()["refiner.head.weight"]
-    assert torch.equal(w, state["refiner.head.weight"].float()) and w.abs().sum() > 0  # trained, not zero-init
+    # trained: the refiner head starts at zero
+    assert torch.equal(w, state["refiner.head.weight"].float()) and w.abs().sum() > 0
