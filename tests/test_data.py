@@ -17,7 +17,7 @@ from affineformer.data.augment import (
     photometric_augment,
     resolve_photometric,
 )
-from affineformer.data.common import resize_depth, resized_size, scale_intrinsics
+from affineformer.data.common import DEPTH_SAMPLE_KEYS, resize_depth, resized_size, scale_intrinsics
 from affineformer.data.homography import (
     HomographyDataset,
     apply_homography,
@@ -28,22 +28,7 @@ from affineformer.data.synthetic import intrinsics, look_at, render_view, sample
 from affineformer.data.textures import TextureAtlas, TextureSource
 from affineformer.errors import UserError
 
-DEPTH_KEYS = {
-    "image0",
-    "image1",
-    "mask0",
-    "mask1",
-    "depth0",
-    "depth1",
-    "K0",
-    "K1",
-    "T_0to1",
-    "T_1to0",
-    "scale0",
-    "scale1",
-    "dataset_name",
-    "pair_names",
-}
+DEPTH_KEYS = DEPTH_SAMPLE_KEYS
 HOMOGRAPHY_KEYS = {
     "image0",
     "image1",

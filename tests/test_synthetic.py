@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from affineformer.data import build_dataset
-from affineformer.data.common import split_fraction
+from affineformer.data.common import DEPTH_SAMPLE_KEYS, split_fraction
 from affineformer.data.synthetic import (
     Box,
     Scene,
@@ -24,22 +24,7 @@ from affineformer.data.synthetic import (
 from affineformer.data.textures import TextureAtlas, TextureSource, procedural_texture
 from affineformer.errors import UserError
 
-DEPTH_KEYS = {
-    "image0",
-    "image1",
-    "mask0",
-    "mask1",
-    "depth0",
-    "depth1",
-    "K0",
-    "K1",
-    "T_0to1",
-    "T_1to0",
-    "scale0",
-    "scale1",
-    "dataset_name",
-    "pair_names",
-}
+DEPTH_KEYS = DEPTH_SAMPLE_KEYS
 
 
 def _grid(h: int, w: int, step: int = 1) -> np.ndarray:

@@ -19,6 +19,25 @@ import torch
 
 from ..errors import UserError
 
+#: Keys of a depth-path sample dict (docs/conventions.md, "Sample dict"), for checks by consumers.
+DEPTH_SAMPLE_KEYS = frozenset(
+    {
+        "image0",
+        "image1",
+        "mask0",
+        "mask1",
+        "depth0",
+        "depth1",
+        "K0",
+        "K1",
+        "T_0to1",
+        "T_1to0",
+        "scale0",
+        "scale1",
+        "dataset_name",
+        "pair_names",
+    }
+)
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm")
 
 
