@@ -10,17 +10,13 @@ from __future__ import annotations
 import torch
 import torch.nn as nn
 
+from .geometry import grid_coordinates, grid_to_pixel
 from .position_encoding import sinusoidal_embedding
 
 
 def token_centers(h32: int, w32: int, pool: int, device=None) -> torch.Tensor:
     """``(h32*w32, 2)`` centres of 1/32 cells in 1/8-grid coordinates: ``pool * c + (pool - 1) / 2``."""
-    ys, xs = torch.meshgrid(
-        torch.arange(h32, device=device, dtype=torch.float32),
-        torch.arange(w32, device=device, dtype=torch.float32),
-        indexing="ij",
-    )
-    return torch.stack([xs, ys], dim=-1).reshape(-1, 2) * pool + (pool - 1) / 2.0
+    return grid_to_pixel(grid_coordinates(h32, w32, device=device), pool).reshape(-1, 2)
 
 
 class FlowHead(nn.Module):

@@ -18,7 +18,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from .affine_field import apply_affine
-from .geometry import normalize_for_grid_sample
+from .geometry import grid_coordinates, grid_to_pixel, normalize_for_grid_sample
 
 
 def patch_offsets(n: int, device=None) -> torch.Tensor:
@@ -29,13 +29,8 @@ def patch_offsets(n: int, device=None) -> torch.Tensor:
 
 
 def window_centers(hw: int, ww: int, l: int, device=None) -> torch.Tensor:
-    """``(hw, ww, 2)`` centres of the ``l x l`` windows in 1/8-grid coordinates."""
-    ys, xs = torch.meshgrid(
-        torch.arange(hw, device=device, dtype=torch.float32),
-        torch.arange(ww, device=device, dtype=torch.float32),
-        indexing="ij",
-    )
-    return torch.stack([xs, ys], dim=-1) * l + (l - 1) / 2.0
+    """``(hw, ww, 2)`` centres of the ``l x l`` windows in 1/8-grid coordinates (``l c + (l - 1) / 2``)."""
+    return grid_to_pixel(grid_coordinates(hw, ww, device=device), l)
 
 
 def target_patch_positions(aff: torch.Tensor, l: int, alpha: int) -> torch.Tensor:

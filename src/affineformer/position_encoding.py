@@ -8,6 +8,11 @@ import math
 import torch
 
 
+def _frequencies(n: int, base: float, device=None) -> torch.Tensor:
+    """``w_k = base^(-k / n)``, k = 0..n-1 (fp32)."""
+    return torch.exp(torch.arange(n, device=device, dtype=torch.float32) * (-math.log(base) / n))
+
+
 def sinusoidal_embedding(coords: torch.Tensor, dim: int, base: float = 10000.0) -> torch.Tensor:
     """Embed (x, y) positions.
 
@@ -21,7 +26,7 @@ def sinusoidal_embedding(coords: torch.Tensor, dim: int, base: float = 10000.0) 
     if dim % 4:
         raise ValueError("positional embedding dim must be a multiple of 4")
     n = dim // 4
-    freqs = torch.exp(torch.arange(n, device=coords.device, dtype=torch.float32) * (-math.log(base) / n))
+    freqs = _frequencies(n, base, coords.device)
     x = coords[..., 0:1].float() * freqs
     y = coords[..., 1:2].float() * freqs
     emb = torch.stack([x.sin(), x.cos(), y.sin(), y.cos()], dim=-1)  # (..., n, 4)
@@ -34,7 +39,7 @@ def position_encoding_map(h: int, w: int, dim: int, device=None) -> torch.Tensor
     Separable: the x and y halves are computed on a row and a column and broadcast, O((h + w) dim).
     """
     n = dim // 4
-    freqs = torch.exp(torch.arange(n, device=device, dtype=torch.float32) * (-math.log(10000.0) / n))
+    freqs = _frequencies(n, 10000.0, device)
     x = torch.arange(w, device=device, dtype=torch.float32)[:, None] * freqs  # (w, n)
     y = torch.arange(h, device=device, dtype=torch.float32)[:, None] * freqs  # (h, n)
     ex = torch.stack([x.sin(), x.cos()], dim=-1)[None].expand(h, w, n, 2)
