@@ -1,12 +1,6 @@
-# GPU variant of synthetic-light.yaml (scripts/gpu_train.sh): larger batch and resolution, rendering in
-# data-loader workers. Same data and losses.
-# AffineFormer-L on synthetic 3D scenes (exact depth and poses, procedural textures) mixed with
-# random homographies of photographs; small enough for a CPU:
-#   affineformer train --config configs/synthetic-light.yaml --output runs/synth --max-steps 40
-# The photo parts read the permissive training split (train-permissive.txt) of the photos in
-# ${AFFINEFORMER_PHOTOS} (default
-# ~/.cache/affineformer/photos, what scripts/fetch_training_photos.py writes); it is optional: without
-# the photos the run trains on the synthetic scenes alone.
+# GPU variant of the shipped recipe's last stage (scripts/gpu_train.sh, which starts from the shipped
+# weights): larger batch, rendering in data-loader workers, the data of
+# configs/synthetic-light-stage3.yaml (full viewpoint range, large translations between views).
 model:
   variant: light
 data:
@@ -15,11 +9,11 @@ data:
   samples_per_epoch: 3200
   train:
     - type: synthetic            # procedural textures: no download needed
-      weight: 1.0
+      weight: 0.5
       length: 100000
       seed: 0
       size: [320, 320]
-      difficulty: [0.0, 0.6]
+      difficulty: [0.0, 1.0]
       supersample: 2
       photometric: true
     - type: synthetic            # the same scenes textured with the training photos
@@ -28,20 +22,20 @@ data:
       length: 100000
       seed: 1
       size: [320, 320]
-      difficulty: [0.0, 0.6]
+      difficulty: [0.0, 1.0]
       supersample: 2
       photometric: true
       texture_dir: ${AFFINEFORMER_PHOTOS:-~/.cache/affineformer/photos}/train-permissive.txt
       texture_split: all         # the list is already the training split
     - type: homography
-      weight: 1.0
+      weight: 2.0
       optional: true
       # the manifest's training split without copyleft licences (docs/weights.md)
       file_list: ${AFFINEFORMER_PHOTOS:-~/.cache/affineformer/photos}/train-permissive.txt
       size: [320, 320]
       length: 10000
       crop_scale: [1.0, 3.0]
-      homography: {max_angle: 20.0, scale: [0.8, 1.25], max_perspective: 0.1}
+      homography: {max_angle: 50.0, scale: [0.5, 2.0], max_perspective: 0.25, max_translation: 1.0, min_overlap: 0.3}
   val:
     - type: synthetic
       length: 16
@@ -55,9 +49,9 @@ loss:
   fine_max_matches: 512
   fine_min_gt: 128
 optim:
-  lr: 1.0e-3
+  lr: 5.0e-4
   weight_decay: 0.1
-  warmup: 10
+  warmup: 20
   warmup_unit: step
   warmup_start_ratio: 0.1
   milestones: [8, 12, 16, 20, 24]

@@ -2,6 +2,7 @@
 
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -197,3 +198,24 @@ def test_shipped_light_weights_load_by_default():
     w = model.state_dict()["refiner.head.weight"]
     # trained: the refiner head starts at zero
     assert torch.equal(w, state["refiner.head.weight"].float()) and w.abs().sum() > 0
+
+
+def test_shipped_light_weights_match_a_known_homography():
+    """The shipped weights have learned to match: on a held-out texture collage under a mild known
+    homography (never trained on: "val" textures), most matches land within 3 px of the truth."""
+    from affineformer.data.homography import make_homography_pair
+    from affineformer.evaluation.benchmarks import graded_homography_kwargs, texture_collage
+
+    rng = np.random.default_rng(7)
+    part = make_homography_pair(
+        texture_collage(rng, size=(640, 480)), rng, (320, 256), crop_scale=(1.0, 1.2),
+        homography=graded_homography_kwargs(0.1),
+    )
+    model = build_model("light")
+    with torch.no_grad():
+        out = model({"image0": torch.from_numpy(part["image0"])[None, None],
+                     "image1": torch.from_numpy(part["image1"])[None, None]})
+    k0, k1 = out["keypoints0"].double().numpy(), out["keypoints1"].double().numpy()
+    q = np.c_[k0, np.ones(len(k0))] @ part["H_0to1"].T
+    err = np.linalg.norm(q[:, :2] / q[:, 2:] - k1, axis=1)
+    assert len(err) >= 100 and np.mean(err < 3.0) > 0.8, (len(err), np.mean(err < 3.0))

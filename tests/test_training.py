@@ -42,6 +42,28 @@ def test_shipped_configs_carry_the_paper_recipes():
     assert TrainConfig.from_dict(synth.to_dict()) == synth  # round trip through plain dicts
 
 
+@pytest.mark.parametrize("path", sorted((REPO / "configs").glob("*.yaml")), ids=lambda p: p.name)
+def test_every_shipped_config_loads(path):
+    cfg = load_config(path)
+    assert TrainConfig.from_dict(cfg.to_dict()) == cfg
+
+
+def test_stage2_covers_the_viewpoint_range_of_the_synthetic_benchmarks():
+    """The second stage of the shipped weights trains on the whole graded range the synthetic
+    benchmarks evaluate (their hardest pair: 45 degrees, x2 scale; scene difficulty 1)."""
+    from affineformer.evaluation.benchmarks import graded_homography_kwargs
+
+    cfg = load_config(REPO / "configs/synthetic-light-stage2.yaml")
+    hardest = graded_homography_kwargs(1.0)
+    (hom,) = [d for d in cfg.data.train if d.type == "homography"]
+    h = hom.kwargs["homography"]
+    assert h["max_angle"] >= hardest["max_angle"]
+    assert h["scale"][0] <= hardest["scale"][0] and h["scale"][1] >= hardest["scale"][1]
+    for d in cfg.data.train:
+        if d.type == "synthetic":
+            assert tuple(d.kwargs["difficulty"]) == (0.0, 1.0)
+
+
 @pytest.mark.parametrize(
     "values",
     [

@@ -1,0 +1,59 @@
+"""Where do AffineFormer's homography matches go wrong: the coarse cell or the fine refinement?
+
+    python scripts/coarse_fine_errors.py [--weights default|PATH] [--data-root LIST] [--max-pairs 8]
+
+For each pair of the synthetic homography benchmark (collages, or the photos of ``--data-root``)
+prints the number of matches, the fraction whose coarse cell centre lies within 8 / 4 px of the
+truth, the fraction of refined matches within 3 / 1 px, and the median coarse and refined errors of
+the matches whose coarse cell is right (< 8 px).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+import torch
+
+
+def warp(H: np.ndarray, p: np.ndarray) -> np.ndarray:
+    q = np.c_[p, np.ones(len(p))] @ H.T
+    return q[:, :2] / q[:, 2:]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--weights", default="default")
+    ap.add_argument("--variant", default="light")
+    ap.add_argument("--data-root", default=None)
+    ap.add_argument("--max-pairs", type=int, default=8)
+    args = ap.parse_args(argv)
+    from affineformer.evaluation.benchmarks import SyntheticHomography
+    from affineformer.matching import mutual_nearest_matches
+    from affineformer.model import build_model
+
+    model = build_model(args.variant, weights=args.weights)
+    cfg = model.config
+    for pair in SyntheticHomography(data_root=args.data_root, max_pairs=args.max_pairs):
+        scale = 255.0 if pair.image0.max() > 1.5 else 1.0
+        batch = {k: torch.from_numpy(np.asarray(v, np.float32) / scale)[None, None]
+                 for k, v in (("image0", pair.image0), ("image1", pair.image1))}
+        with torch.no_grad():
+            f = model.extract(batch, keep_sim=False)
+            mt = mutual_nearest_matches(f["conf_matrix"], cfg.match_threshold, f["hw0_c"], f["hw1_c"],
+                                        f["mask0_c"], f["mask1_c"], cfg.border_rm, cfg.max_matches)
+            ref = model.refine(f, mt["b_ids"], mt["i_ids"], mt["j_ids"])
+        gt = warp(pair.H_0to1, ref["keypoints0"].double().numpy())
+        ec = np.linalg.norm(ref["center1"].double().numpy() - gt, axis=1)
+        ef = np.linalg.norm(ref["keypoints1"].double().numpy() - gt, axis=1)
+        ok = ec < 8
+        med = (f"{np.median(ec[ok]):.2f} / {np.median(ef[ok]):.2f}") if ok.any() else "-"
+        print(f"difficulty {pair.info['difficulty']:.2f}: {len(ec)} matches, coarse <8px {np.mean(ok):.2f} "
+              f"<4px {np.mean(ec < 4):.2f}, fine <3px {np.mean(ef < 3):.2f} <1px {np.mean(ef < 1):.2f}, "
+              f"median coarse / fine error where coarse <8px: {med}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,27 @@
+#!/usr/bin/env bash
+# Reproduce the shipped AffineFormer-L weights from scratch on a CPU (docs/weights.md):
+#   scripts/train_default_light.sh OUT
+# Stage 1: configs/synthetic-light.yaml from random initialisation, 1960 steps (256x256, batch 2).
+# Stage 2: configs/synthetic-light-stage2.yaml from the stage-1 weights (fresh optimizer): the full
+#          rotation/scale range of the benchmarks, more photo homographies; 1160 steps.
+# Stage 3: configs/synthetic-light-stage3.yaml from the stage-2 weights (fresh optimizer): 384x384,
+#          batch 1, large translations between the views; STAGE3_STEPS steps.
+# About 3 hours on the project's 2-core CPU (1.4-2.1 s/step). Needs the training photos:
+# python scripts/fetch_training_photos.py (once).
+# Writes OUT/stage{1,2}.safetensors, OUT/affineformer-light.safetensors and each stage's log.
+set -euo pipefail
+OUT=${1:?usage: train_default_light.sh OUT}
+STAGE1_STEPS=${STAGE1_STEPS:-1960}
+STAGE2_STEPS=${STAGE2_STEPS:-1160}
+STAGE3_STEPS=${STAGE3_STEPS:-3721}
+export AFFINEFORMER_PHOTOS=${AFFINEFORMER_PHOTOS:-$HOME/.cache/affineformer/photos}
+mkdir -p "$OUT"
+affineformer train --config configs/synthetic-light.yaml --output "$OUT/stage1" \
+  --max-steps "$STAGE1_STEPS" --export-weights "$OUT/stage1.safetensors" > "$OUT/stage1.log" 2>&1
+affineformer train --config configs/synthetic-light-stage2.yaml --output "$OUT/stage2" \
+  --init-weights "$OUT/stage1.safetensors" --max-steps "$STAGE2_STEPS" \
+  --export-weights "$OUT/stage2.safetensors" > "$OUT/stage2.log" 2>&1
+affineformer train --config configs/synthetic-light-stage3.yaml --output "$OUT/stage3" \
+  --init-weights "$OUT/stage2.safetensors" --max-steps "$STAGE3_STEPS" \
+  --export-weights "$OUT/affineformer-light.safetensors" > "$OUT/stage3.log" 2>&1
+echo "wrote $OUT/affineformer-light.safetensors"
