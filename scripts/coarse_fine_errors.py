@@ -17,11 +17,6 @@ import numpy as np
 import torch
 
 
-def warp(H: np.ndarray, p: np.ndarray) -> np.ndarray:
-    q = np.c_[p, np.ones(len(p))] @ H.T
-    return q[:, :2] / q[:, 2:]
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--weights", default="default")
@@ -30,21 +25,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-pairs", type=int, default=8)
     args = ap.parse_args(argv)
     from affineformer.evaluation.benchmarks import SyntheticHomography
-    from affineformer.matching import mutual_nearest_matches
+    from affineformer.evaluation.metrics import warp_points
+    from affineformer.methods.base import to_float
     from affineformer.model import build_model
 
     model = build_model(args.variant, weights=args.weights)
-    cfg = model.config
     for pair in SyntheticHomography(data_root=args.data_root, max_pairs=args.max_pairs):
-        scale = 255.0 if pair.image0.max() > 1.5 else 1.0
-        batch = {k: torch.from_numpy(np.asarray(v, np.float32) / scale)[None, None]
+        batch = {k: torch.from_numpy(to_float(v))[None, None]
                  for k, v in (("image0", pair.image0), ("image1", pair.image1))}
         with torch.no_grad():
             f = model.extract(batch, keep_sim=False)
-            mt = mutual_nearest_matches(f["conf_matrix"], cfg.match_threshold, f["hw0_c"], f["hw1_c"],
-                                        f["mask0_c"], f["mask1_c"], cfg.border_rm, cfg.max_matches)
+            mt = model.coarse_matches(f)
             ref = model.refine(f, mt["b_ids"], mt["i_ids"], mt["j_ids"])
-        gt = warp(pair.H_0to1, ref["keypoints0"].double().numpy())
+        gt = warp_points(pair.H_0to1, ref["keypoints0"].double().numpy())
         ec = np.linalg.norm(ref["center1"].double().numpy() - gt, axis=1)
         ef = np.linalg.norm(ref["keypoints1"].double().numpy() - gt, axis=1)
         ok = ec < 8

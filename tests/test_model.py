@@ -205,6 +205,7 @@ def test_shipped_light_weights_match_a_known_homography():
     homography (never trained on: "val" textures), most matches land within 3 px of the truth."""
     from affineformer.data.homography import make_homography_pair
     from affineformer.evaluation.benchmarks import graded_homography_kwargs, texture_collage
+    from affineformer.evaluation.runner import homography_transfer_error
 
     rng = np.random.default_rng(7)
     part = make_homography_pair(
@@ -215,7 +216,6 @@ def test_shipped_light_weights_match_a_known_homography():
     with torch.no_grad():
         out = model({"image0": torch.from_numpy(part["image0"])[None, None],
                      "image1": torch.from_numpy(part["image1"])[None, None]})
-    k0, k1 = out["keypoints0"].double().numpy(), out["keypoints1"].double().numpy()
-    q = np.c_[k0, np.ones(len(k0))] @ part["H_0to1"].T
-    err = np.linalg.norm(q[:, :2] / q[:, 2:] - k1, axis=1)
+    err = homography_transfer_error(part["H_0to1"], out["keypoints0"].double().numpy(),
+                                    out["keypoints1"].double().numpy())
     assert len(err) >= 100 and np.mean(err < 3.0) > 0.8, (len(err), np.mean(err < 3.0))

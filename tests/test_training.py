@@ -38,14 +38,12 @@ def test_shipped_configs_carry_the_paper_recipes():
     assert sn.data.train[0].kwargs["img_resize"] == (640, 480)
     for cfg in (md, sn):
         assert cfg.trainer.max_epochs == 30 and cfg.loss.lambda_flow == 0.1
-    synth = load_config(REPO / "configs/synthetic-light.yaml")
-    assert TrainConfig.from_dict(synth.to_dict()) == synth  # round trip through plain dicts
 
 
 @pytest.mark.parametrize("path", sorted((REPO / "configs").glob("*.yaml")), ids=lambda p: p.name)
 def test_every_shipped_config_loads(path):
     cfg = load_config(path)
-    assert TrainConfig.from_dict(cfg.to_dict()) == cfg
+    assert TrainConfig.from_dict(cfg.to_dict()) == cfg  # round trip through plain dicts
 
 
 def test_stage2_covers_the_viewpoint_range_of_the_synthetic_benchmarks():

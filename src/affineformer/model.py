@@ -131,6 +131,21 @@ class AffineFormer(nn.Module):
             "image_hw1": tuple(batch["image1"].shape[-2:]),
         }
 
+    def coarse_matches(self, feats: dict) -> dict:
+        """Dual-softmax + mutual-nearest-neighbour matches of :meth:`extract`'s ``conf_matrix`` with the
+        config's threshold, border removal and cap: ``b_ids``, ``i_ids``, ``j_ids``, ``scores`` (K,)."""
+        cfg = self.config
+        return mutual_nearest_matches(
+            feats["conf_matrix"],
+            cfg.match_threshold,
+            feats["hw0_c"],
+            feats["hw1_c"],
+            feats["mask0_c"],
+            feats["mask1_c"],
+            cfg.border_rm,
+            cfg.max_matches,
+        )
+
     def refine(self, feats: dict, b_ids: torch.Tensor, i_ids: torch.Tensor, j_ids: torch.Tensor) -> dict:
         """Refine coarse matches ``(b, i, j)``: keypoints0 / center1 / offset / keypoints1 (K, 2)."""
         center0 = cell_centers_px(i_ids, feats["hw0_c"][1])
@@ -157,17 +172,7 @@ class AffineFormer(nn.Module):
             ``confidence`` (K,), ``batch_indexes`` (K,) long.
         """
         feats = self.extract(batch, keep_sim=False)
-        cfg = self.config
-        mt = mutual_nearest_matches(
-            feats["conf_matrix"],
-            cfg.match_threshold,
-            feats["hw0_c"],
-            feats["hw1_c"],
-            feats["mask0_c"],
-            feats["mask1_c"],
-            cfg.border_rm,
-            cfg.max_matches,
-        )
+        mt = self.coarse_matches(feats)
         ref = self.refine(feats, mt["b_ids"], mt["i_ids"], mt["j_ids"])
         h1, w1 = feats["image_hw1"]
         kp1 = torch.stack(
