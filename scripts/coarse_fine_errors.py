@@ -25,7 +25,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-pairs", type=int, default=8)
     args = ap.parse_args(argv)
     from affineformer.evaluation.benchmarks import SyntheticHomography
-    from affineformer.evaluation.metrics import warp_points
+    from affineformer.geometry import apply_homography
     from affineformer.methods.base import to_float
     from affineformer.model import build_model
 
@@ -37,7 +37,7 @@ def main(argv: list[str] | None = None) -> int:
             f = model.extract(batch, keep_sim=False)
             mt = model.coarse_matches(f)
             ref = model.refine(f, mt["b_ids"], mt["i_ids"], mt["j_ids"])
-        gt = warp_points(pair.H_0to1, ref["keypoints0"].double().numpy())
+        gt = apply_homography(pair.H_0to1, ref["keypoints0"].double().numpy())[0]
         ec = np.linalg.norm(ref["center1"].double().numpy() - gt, axis=1)
         ef = np.linalg.norm(ref["keypoints1"].double().numpy() - gt, axis=1)
         ok = ec < 8

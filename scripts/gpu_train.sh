@@ -4,6 +4,8 @@
 #   scripts/gpu_train.sh OUT [MINUTES] [CONFIG]
 # Writes OUT/affineformer-light.safetensors, OUT/train.log, OUT/metrics.csv, OUT/throughput.txt.
 # Test it on the CPU first: scripts/gpu_train.sh /tmp/gpu-test 0.5 configs/synthetic-light.yaml
+# Before shipping the export, give it its inference defaults (on the CPU machine, which has the photos):
+#   python scripts/calibrate_inference.py --weights OUT/affineformer-light.safetensors --write
 set -euo pipefail
 OUT=${1:?usage: gpu_train.sh OUT [MINUTES] [CONFIG]}
 MINUTES=${2:-9}

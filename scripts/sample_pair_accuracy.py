@@ -21,7 +21,7 @@ ASSETS = Path(__file__).resolve().parents[1] / "src" / "affineformer" / "assets"
 
 def score(k0: np.ndarray, k1: np.ndarray, H: np.ndarray, w: int, h: int) -> dict:
     from affineformer.evaluation.metrics import corner_error, estimate_homography
-    from affineformer.evaluation.runner import homography_transfer_error
+    from affineformer.geometry import homography_transfer_error
 
     err = homography_transfer_error(H, k0, k1)
     H_est = estimate_homography(k0, k1, "opencv", 3.0, 0.99999)

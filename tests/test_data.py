@@ -20,13 +20,13 @@ from affineformer.data.augment import (
 from affineformer.data.common import DEPTH_SAMPLE_KEYS, resize_depth, resized_size, scale_intrinsics
 from affineformer.data.homography import (
     HomographyDataset,
-    apply_homography,
     homography_overlap,
     sample_homography,
 )
 from affineformer.data.synthetic import intrinsics, look_at, render_view, sample_scene
 from affineformer.data.textures import TextureAtlas, TextureSource
 from affineformer.errors import UserError
+from affineformer.geometry import apply_homography
 
 DEPTH_KEYS = DEPTH_SAMPLE_KEYS
 HOMOGRAPHY_KEYS = {

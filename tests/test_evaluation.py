@@ -21,6 +21,7 @@ from affineformer.evaluation.benchmarks import (
     subsample,
 )
 from affineformer.evaluation.runner import EvalConfig, MethodRecord, evaluate, evaluate_pair, save_results
+from affineformer.geometry import apply_homography
 from affineformer.methods import build_method
 
 
@@ -382,7 +383,7 @@ def test_poselib_homography_estimator():
     rng = np.random.default_rng(0)
     H_gt = np.array([[1.1, 0.05, 20.0], [-0.04, 0.95, -8.0], [2e-4, -1e-4, 1.0]])
     p0 = rng.uniform([0, 0], [640, 480], (200, 2))
-    p1 = metrics.warp_points(H_gt, p0) + rng.normal(0, 0.3, (200, 2))
+    p1 = apply_homography(H_gt, p0)[0] + rng.normal(0, 0.3, (200, 2))
     p1[:40] = rng.uniform([0, 0], [640, 480], (40, 2))
     for estimator in ("opencv", "poselib"):
         H = metrics.estimate_homography(p0, p1, estimator)
@@ -400,7 +401,7 @@ def test_bench_cost_arguments_are_forwarded():
 
 
 def test_homography_transfer_error_and_correct_count():
-    from affineformer.evaluation.runner import homography_transfer_error
+    from affineformer.geometry import homography_transfer_error
 
     H = np.array([[2.0, 0.0, 10.0], [0.0, 2.0, -4.0], [0.0, 0.0, 1.0]])
     k0 = np.array([[0.0, 0.0], [5.0, 5.0], [1.0, 2.0]])

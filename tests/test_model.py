@@ -173,6 +173,43 @@ def test_weights_roundtrip_fp16_and_errors(tmp_path, light):
         build_model("light", weights=tmp_path / "missing.safetensors")
 
 
+def test_refinement_iterations_recentre_the_target_window(light):
+    """``fine_iterations`` = 2 is the refiner applied twice, the second time on windows centred on the
+    first estimate; 1 is the single pass."""
+    feats = light.extract(_pair(1, 64, 96, seed=3))
+    b, i, j = (torch.zeros(5, dtype=torch.long), torch.arange(10, 15), torch.arange(20, 25))
+    one = light.refine(feats, b, i, j)
+    f0, f1, c0 = feats["feat_f0"], feats["feat_f1"], one["keypoints0"]
+    r = light.fine_radius_px
+    first = one["center1"] + r * light.refiner(f0, f1, b, c0, one["center1"])
+    torch.testing.assert_close(one["keypoints1"], first)
+    light.config = light.config.replace(fine_iterations=2)
+    try:
+        two = light.refine(feats, b, i, j)
+    finally:
+        light.config = light.config.replace(fine_iterations=1)
+    torch.testing.assert_close(two["keypoints1"], first + r * light.refiner(f0, f1, b, c0, first))
+    torch.testing.assert_close(two["offset"], (two["keypoints1"] - two["center1"]) / r)
+    with pytest.raises(UserError, match="fine_iterations"):
+        model_config("light", fine_iterations=0)
+
+
+def test_weights_carry_validated_inference_defaults(tmp_path, light):
+    from affineformer.weights import read_inference_defaults, set_inference_defaults
+
+    path = save_weights(light, tmp_path / "w.safetensors", inference={"match_threshold": 0.05})
+    assert read_inference_defaults(path) == {"match_threshold": 0.05}
+    assert build_model("light", weights=path).config.match_threshold == 0.05
+    caller = build_model("light", weights=path, match_threshold=0.3)
+    assert caller.config.match_threshold == 0.3  # the caller's override wins
+    set_inference_defaults(path, {"match_threshold": 0.1, "fine_iterations": 3})
+    cfg = build_model("light", weights=path).config
+    assert (cfg.match_threshold, cfg.fine_iterations) == (0.1, 3)
+    assert read_inference_defaults(save_weights(light, tmp_path / "plain.safetensors")) == {}
+    with pytest.raises(UserError, match="unknown inference"):
+        set_inference_defaults(path, {"d_model": 64})
+
+
 def test_tiny_images_are_rejected(light):
     with pytest.raises(ValueError, match="smaller than one 8x8"):
         light({"image0": torch.rand(1, 1, 6, 50), "image1": torch.rand(1, 1, 64, 64)})
@@ -205,7 +242,7 @@ def test_shipped_light_weights_match_a_known_homography():
     homography (never trained on: "val" textures), most matches land within 3 px of the truth."""
     from affineformer.data.homography import make_homography_pair
     from affineformer.evaluation.benchmarks import graded_homography_kwargs, texture_collage
-    from affineformer.evaluation.runner import homography_transfer_error
+    from affineformer.geometry import homography_transfer_error
 
     rng = np.random.default_rng(7)
     part = make_homography_pair(

@@ -303,3 +303,20 @@ def test_mapping_recovers_box_cameras(tmp_path):
     # run_mapping on the same database again gives the same model size (seeded mapper).
     again = run_mapping(out / "database.db", images, tmp_path / "again")
     assert again.num_registered == 4
+
+
+def test_match_cache_key_follows_the_weights_file(tmp_path):
+    """New weights, or new inference defaults written into a file, never reuse cached matches."""
+    import argparse
+    import os
+
+    from affineformer.commands.reconstruct import matcher_settings
+
+    w = tmp_path / "w.safetensors"
+    w.write_bytes(b"weights")
+    args = argparse.Namespace(variant="light", weights=str(w), max_size=None, threshold=None)
+    before = matcher_settings(args)
+    os.utime(w, (1, 1))
+    assert matcher_settings(args) != before
+    shipped = argparse.Namespace(variant="light", weights="default", max_size=None, threshold=None)
+    assert "affineformer-light.safetensors" in matcher_settings(shipped)

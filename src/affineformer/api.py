@@ -212,7 +212,8 @@ class Matcher:
         device: "auto", "cpu", "cuda", "cuda:1", ...
         max_size: longest image side seen by the network; None uses :data:`DEFAULT_MAX_SIZE` and logs
             a one-line notice when it downsizes; 0 never resizes.
-        threshold: coarse matching score threshold (None: the model's default, 0.2).
+        threshold: coarse matching score threshold (None: the weights' validated default, see
+            docs/weights.md; 0.2 without one).
     """
 
     def __init__(

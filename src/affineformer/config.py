@@ -48,6 +48,10 @@ class ModelConfig:
     border_rm: int = 2  # coarse cells removed at the (valid) image border, LoFTR-family default
     fine_window: int = 5  # w at 1/2 resolution
     fine_hidden: int = 64
+    # decision (extension, not in the paper): refinement passes. Each pass after the first re-centres
+    # the target window on the refined point and regresses the remaining residual; 1 is the paper's
+    # single pass. Shipped weights carry the value validated for them (docs/design.md).
+    fine_iterations: int = 1
     # --- ablation switches (Tab. 3 and the regularization table)
     use_local_attention: bool = True
     use_selective_fusion: bool = True
@@ -62,7 +66,12 @@ class ModelConfig:
         unknown = sorted(set(overrides) - names)
         if unknown:
             raise UserError(f"unknown model option(s): {', '.join(unknown)}")
-        return dataclasses.replace(self, **overrides)
+        out = dataclasses.replace(self, **overrides)
+        if not (isinstance(out.fine_iterations, int) and out.fine_iterations >= 1):
+            raise UserError(f"fine_iterations must be an integer >= 1, got {out.fine_iterations!r}")
+        if not 0.0 <= out.match_threshold < 1.0:
+            raise UserError(f"match_threshold must lie in [0, 1), got {out.match_threshold!r}")
+        return out
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

@@ -6,6 +6,7 @@ with stride ``s`` is centred at pixel ``s * c + (s - 1) / 2``.
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 
@@ -32,3 +33,21 @@ def normalize_for_grid_sample(g: torch.Tensor, h: int, w: int) -> torch.Tensor:
     with ``align_corners=False``. Shape ``(..., 2)`` preserved."""
     scale = torch.tensor([2.0 / w, 2.0 / h], device=g.device, dtype=g.dtype)
     return (g + 0.5) * scale - 1.0
+
+
+def apply_homography(H: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Map ``(N, 2)`` pixels by a ``(3, 3)`` homography (float64 NumPy).
+
+    Returns ``(N, 2)`` points and their ``(N,)`` homogeneous ``w`` (``w <= 0``: behind the camera /
+    through the line at infinity; points with ``w == 0`` come back non-finite).
+    """
+    pts = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
+    ph = np.concatenate([pts, np.ones((len(pts), 1))], axis=1) @ np.asarray(H, dtype=np.float64).T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return ph[:, :2] / ph[:, 2:3], ph[:, 2]
+
+
+def homography_transfer_error(H: np.ndarray, k0: np.ndarray, k1: np.ndarray) -> np.ndarray:
+    """``|| H k0 - k1 ||`` in pixels for matches ``(K, 2)`` -> ``(K,)`` (inf where H k0 is not finite)."""
+    err = np.linalg.norm(apply_homography(H, k0)[0] - np.asarray(k1, dtype=np.float64).reshape(-1, 2), axis=1)
+    return np.where(np.isfinite(err), err, np.inf)

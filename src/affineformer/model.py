@@ -24,7 +24,7 @@ from .matching import dual_softmax, mutual_nearest_matches, similarity_matrix
 from .position_encoding import position_encoding_map
 from .refinement import FineRefiner, cell_centers_px
 from .transformer import AttentionStack
-from .weights import default_weights_path, load_weights
+from .weights import default_weights_path, load_weights, read_inference_defaults
 
 #: Inputs are padded bottom-right to a multiple of this (1/32 tokens must tile the 1/8 grid).
 DIVISOR = 32
@@ -147,15 +147,25 @@ class AffineFormer(nn.Module):
         )
 
     def refine(self, feats: dict, b_ids: torch.Tensor, i_ids: torch.Tensor, j_ids: torch.Tensor) -> dict:
-        """Refine coarse matches ``(b, i, j)``: keypoints0 / center1 / offset / keypoints1 (K, 2)."""
+        """Refine coarse matches ``(b, i, j)``: keypoints0 / center1 / offset / keypoints1 (K, 2).
+
+        ``offset`` is ``(keypoints1 - center1) / R`` (R: the refiner's window radius in pixels). With
+        ``config.fine_iterations`` = n > 1 the refiner runs n times, each time on the target window
+        centred on the previous estimate (the first pass is the paper's refinement).
+        """
         center0 = cell_centers_px(i_ids, feats["hw0_c"][1])
         center1 = cell_centers_px(j_ids, feats["hw1_c"][1])
-        offset = self.refiner(feats["feat_f0"], feats["feat_f1"], b_ids, center0, center1)
+        radius = self.fine_radius_px
+        keypoints1 = center1
+        for _ in range(self.config.fine_iterations):
+            keypoints1 = keypoints1 + radius * self.refiner(
+                feats["feat_f0"], feats["feat_f1"], b_ids, center0, keypoints1
+            )
         return {
             "keypoints0": center0,
             "center1": center1,
-            "offset": offset,
-            "keypoints1": center1 + offset * self.fine_radius_px,
+            "offset": (keypoints1 - center1) / radius,
+            "keypoints1": keypoints1,
         }
 
     def forward(self, batch: dict, return_intermediates: bool = False) -> dict:
@@ -172,21 +182,26 @@ class AffineFormer(nn.Module):
             ``confidence`` (K,), ``batch_indexes`` (K,) long.
         """
         feats = self.extract(batch, keep_sim=False)
+        out = self.match_features(feats)
+        if return_intermediates:
+            out["intermediates"] = feats["flows"]
+        return out
+
+    def match_features(self, feats: dict) -> dict:
+        """Coarse matches and their refinement from :meth:`extract`'s output, with the current config's
+        threshold and refinement passes; the keys of :meth:`forward` without ``intermediates``."""
         mt = self.coarse_matches(feats)
         ref = self.refine(feats, mt["b_ids"], mt["i_ids"], mt["j_ids"])
         h1, w1 = feats["image_hw1"]
         kp1 = torch.stack(
             [ref["keypoints1"][:, 0].clamp(0, w1 - 1), ref["keypoints1"][:, 1].clamp(0, h1 - 1)], -1
         )
-        out = {
+        return {
             "keypoints0": ref["keypoints0"],
             "keypoints1": kp1,
             "confidence": mt["scores"],
             "batch_indexes": mt["b_ids"],
         }
-        if return_intermediates:
-            out["intermediates"] = feats["flows"]
-        return out
 
 
 def build_model(variant: str = "light", weights: str | None = "default", **overrides) -> AffineFormer:
@@ -198,16 +213,15 @@ def build_model(variant: str = "light", weights: str | None = "default", **overr
             checkpoint file.
         overrides: fields of :class:`~affineformer.config.ModelConfig` (ablation switches, threshold...).
     """
-    model = AffineFormer(model_config(variant, **overrides))
-    if weights == "default":
-        path = default_weights_path(variant)
-        if path.is_file():
-            load_weights(model, path)
-        else:
-            warnings.warn(
-                f"no shipped weights for the {variant!r} variant yet: using random initialisation",
-                stacklevel=2,
-            )
-    elif weights is not None:
-        load_weights(model, weights)
+    path = default_weights_path(variant) if weights == "default" else weights
+    if weights == "default" and not path.is_file():
+        warnings.warn(
+            f"no shipped weights for the {variant!r} variant yet: using random initialisation", stacklevel=2
+        )
+        path = None
+    # the file's validated inference defaults (weights.INFERENCE_FIELDS), then the caller's overrides
+    settings = {**(read_inference_defaults(path) if path is not None else {}), **overrides}
+    model = AffineFormer(model_config(variant, **settings))
+    if path is not None:
+        load_weights(model, path)
     return model.eval()

@@ -31,22 +31,75 @@ ARCH_FIELDS = (
     "use_selective_fusion",
 )
 
+#: Inference settings a weights file may carry as its validated defaults (metadata key "inference",
+#: written by scripts/calibrate_inference.py); :func:`affineformer.model.build_model` applies them
+#: unless the caller overrides them.
+INFERENCE_FIELDS = ("match_threshold", "fine_iterations")
+
 
 def default_weights_path(variant: str) -> Path:
     return WEIGHTS_DIR / f"affineformer-{variant}.safetensors"
 
 
-def save_weights(model: torch.nn.Module, path: str | os.PathLike, extra_metadata: dict | None = None) -> Path:
-    """Write ``model``'s state dict as fp16 safetensors (float tensors halved), atomically."""
-    from safetensors.torch import save_file
+def save_weights(
+    model: torch.nn.Module,
+    path: str | os.PathLike,
+    extra_metadata: dict | None = None,
+    inference: dict | None = None,
+) -> Path:
+    """Write ``model``'s state dict as fp16 safetensors (float tensors halved), atomically.
 
-    path = Path(path)
+    ``inference``: validated inference defaults (keys of :data:`INFERENCE_FIELDS`) stored with the file.
+    """
     state = {
         k: (v.detach().half() if v.is_floating_point() else v.detach()).contiguous().cpu()
         for k, v in model.state_dict().items()
     }
     meta = {"format": "affineformer", "config": json.dumps(model.config.to_dict())}
     meta.update({k: str(v) for k, v in (extra_metadata or {}).items()})
+    if inference:
+        meta["inference"] = json.dumps(_check_inference(inference, path))
+    return _write_safetensors(state, meta, Path(path))
+
+
+def _check_inference(values: dict, path) -> dict:
+    unknown = sorted(set(values) - set(INFERENCE_FIELDS))
+    if unknown:
+        raise UserError(f"{path}: unknown inference setting(s) {', '.join(unknown)}")
+    return dict(values)
+
+
+def read_inference_defaults(path: str | os.PathLike) -> dict:
+    """The validated inference defaults stored in a ``.safetensors`` file ({} when it has none)."""
+    path = Path(path)
+    if path.suffix != ".safetensors" or not path.is_file():
+        return {}
+    from safetensors import safe_open
+
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            meta = f.metadata() or {}
+        values = json.loads(meta["inference"]) if "inference" in meta else {}
+    except Exception:  # an unreadable file gets its one-line error from read_state_dict
+        return {}
+    return _check_inference(values, path) if isinstance(values, dict) else {}
+
+
+def set_inference_defaults(path: str | os.PathLike, inference: dict) -> Path:
+    """Rewrite the ``.safetensors`` file at ``path`` with ``inference`` as its inference defaults."""
+    from safetensors import safe_open
+
+    path = Path(path)
+    state, _ = read_state_dict(path)
+    with safe_open(str(path), framework="pt") as f:
+        meta = dict(f.metadata() or {})
+    meta["inference"] = json.dumps(_check_inference(inference, path))
+    return _write_safetensors(state, meta, path)
+
+
+def _write_safetensors(state: dict, meta: dict, path: Path) -> Path:
+    from safetensors.torch import save_file
+
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
     os.close(fd)

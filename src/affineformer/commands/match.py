@@ -61,7 +61,11 @@ def add_matcher_arguments(p: argparse.ArgumentParser) -> None:
         help="longest image side seen by the network (default 1600; 0 = never resize)",
     )
     p.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:N or mps (default auto)")
-    p.add_argument("--threshold", type=float, help="coarse match score threshold (default 0.2)")
+    p.add_argument(
+        "--threshold",
+        type=float,
+        help="coarse match score threshold (default: the weights' validated value, 0.2 without one)",
+    )
 
 
 def weights_arg(value: str) -> str | None:

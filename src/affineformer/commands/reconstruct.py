@@ -125,13 +125,18 @@ def matcher_settings(args: argparse.Namespace) -> str:
     import json
     import os
 
+    from ..weights import default_weights_path
+
     weights = args.weights
-    if weights.lower() not in ("default", "none"):
+    # a file (the shipped one for "default") is keyed by path, size and time, so new weights or new
+    # inference defaults in its metadata (docs/design.md) never reuse stale matches
+    path = default_weights_path(args.variant) if weights.lower() == "default" else weights
+    if weights.lower() != "none":
         try:
-            st = os.stat(weights)
-            weights = f"{os.path.abspath(weights)}:{st.st_size}:{int(st.st_mtime)}"
+            st = os.stat(path)
+            weights = f"{weights}:{os.path.abspath(path)}:{st.st_size}:{int(st.st_mtime)}"
         except OSError:
-            pass  # the Matcher reports the missing file
+            pass  # the Matcher reports the missing file (or warns that none is shipped)
     return json.dumps(
         {"variant": args.variant, "weights": weights, "max_size": args.max_size, "threshold": args.threshold},
         sort_keys=True,

@@ -18,15 +18,9 @@ import torch
 from torch.utils.data import Dataset
 
 from ..errors import UserError
+from ..geometry import apply_homography
 from .augment import PhotometricConfig, photometric_augment, resolve_photometric
 from .common import f32, find_images, image_tensor, in_split, read_gray
-
-
-def apply_homography(H: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Map ``(N, 2)`` points by ``(3, 3)`` ``H``; returns ``(N, 2)`` points and ``(N,)`` homogeneous w."""
-    ph = np.concatenate([pts, np.ones((len(pts), 1))], axis=1) @ np.asarray(H, dtype=np.float64).T
-    w = ph[:, 2]
-    return ph[:, :2] / np.where(np.abs(w) < 1e-12, 1e-12, w)[:, None], w
 
 
 def _grid_points(width: int, height: int, n: int = 16) -> np.ndarray:

@@ -21,6 +21,7 @@ import cv2
 import numpy as np
 
 from ..errors import UserError
+from ..geometry import apply_homography
 
 POSE_THRESHOLDS = (5.0, 10.0, 20.0)
 HOMOGRAPHY_THRESHOLDS = (1.0, 3.0, 5.0, 10.0)
@@ -274,21 +275,13 @@ def image_corners(width: int, height: int) -> np.ndarray:
     return np.array([[0.0, 0.0], [w, 0.0], [w, h], [0.0, h]])
 
 
-def warp_points(H: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    """Apply a ``(3, 3)`` homography to ``(N, 2)`` points."""
-    pts = np.asarray(pts, dtype=np.float64)
-    p = np.concatenate([pts, np.ones((len(pts), 1))], axis=1) @ np.asarray(H, dtype=np.float64).T
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return p[:, :2] / p[:, 2:3]
-
-
 def corner_error(H_est: np.ndarray | None, H_gt: np.ndarray, width: int, height: int) -> float:
     """Mean distance (pixels of image 1) between the four corners of image 0 (size ``width`` x
     ``height``) warped by the estimated and the true homography; ``inf`` if ``H_est`` is None."""
     if H_est is None:
         return float("inf")
     c = image_corners(width, height)
-    d = np.linalg.norm(warp_points(H_est, c) - warp_points(H_gt, c), axis=1)
+    d = np.linalg.norm(apply_homography(H_est, c)[0] - apply_homography(H_gt, c)[0], axis=1)
     err = float(np.mean(d))
     return err if np.isfinite(err) else float("inf")
 

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..geometry import homography_transfer_error
 from ..methods.base import Method
 from . import metrics
 from .benchmarks import Benchmark, HomographyPair, PosePair
@@ -59,17 +60,6 @@ class MethodRecord:
 
 #: A homography match is correct when the GT homography maps its point 0 within this many pixels of point 1.
 CORRECT_PX = 3.0
-
-
-def homography_transfer_error(H: np.ndarray, k0: np.ndarray, k1: np.ndarray) -> np.ndarray:
-    """``|| H k0 - k1 ||`` in pixels for matches ``(K, 2)`` (inf where H sends a point to infinity)."""
-    if len(k0) == 0:
-        return np.zeros(0)
-    p = np.concatenate([k0, np.ones((len(k0), 1))], axis=1) @ np.asarray(H, np.float64).T
-    with np.errstate(divide="ignore", invalid="ignore"):
-        proj = p[:, :2] / p[:, 2:3]
-    err = np.linalg.norm(proj - k1, axis=1)
-    return np.where(np.isfinite(err), err, np.inf)
 
 
 def _top_k(kpts0, kpts1, scores, k: int | None):

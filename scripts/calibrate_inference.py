@@ -1,0 +1,110 @@
+"""Pick a weights file's inference defaults (coarse match threshold, refinement passes) on validation pairs.
+
+    python scripts/calibrate_inference.py [--weights PATH] [--pairs 24] [--write]
+
+Validation data, never the benchmarks' pairs or the held-out photos: photo homographies of the
+*training* photos (``$AFFINEFORMER_PHOTOS/train-permissive.txt``) and rendered synthetic scenes, both
+from scene stream 777 (the synthetic benchmarks use 150001 / 150002). Every combination of
+``--thresholds`` x ``--iterations`` runs through ``affineformer.evaluation`` (OpenCV RANSAC); the
+score is the mean of the two bar metrics of docs/weights.md, homography AUC@5px and pose AUC@10.
+Within 0.5 points of the best, the highest threshold and the fewest passes win. ``--write`` stores the
+choice in the file's metadata (key "inference"), which ``build_model`` then applies by default.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+VALIDATION_SEED = 777
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--weights", default=None, help="a .safetensors file (default: the shipped weights)")
+    ap.add_argument("--variant", default="light")
+    ap.add_argument("--pairs", type=int, default=24, help="validation pairs per benchmark")
+    ap.add_argument("--thresholds", default="0.01,0.02,0.05,0.1,0.2")
+    ap.add_argument("--iterations", default="1,2,3")
+    ap.add_argument("--cache-dir", default=str(Path("~/.cache/affineformer/validation").expanduser()),
+                    help="where rendered validation scenes are kept between runs")
+    ap.add_argument("--write", action="store_true", help="store the choice in the weights file")
+    args = ap.parse_args(argv)
+
+    import torch
+
+    from affineformer.errors import UserError
+    from affineformer.evaluation.benchmarks import SyntheticHomography, SyntheticPose
+    from affineformer.evaluation.runner import EvalConfig, evaluate
+    from affineformer.methods.base import as_result, to_float
+    from affineformer.model import build_model
+    from affineformer.weights import default_weights_path, set_inference_defaults
+
+    class Features:
+        """The network's features of the pair being evaluated, computed once for all combinations
+        (``evaluate`` hands every method the same image arrays of a pair in turn)."""
+
+        def __init__(self, model):
+            self.model, self.key, self.feats = model, None, None
+
+        def __call__(self, image0, image1):
+            if self.key != (id(image0), id(image1)):
+                batch = {k: torch.from_numpy(to_float(v))[None, None] for k, v in (("image0", image0),
+                                                                                   ("image1", image1))}
+                self.key, self.feats = (id(image0), id(image1)), self.model.extract(batch, keep_sim=False)
+            return self.feats
+
+    class Combination:
+        def __init__(self, features, threshold, passes):
+            self.features, self.t, self.n = features, threshold, passes
+            self.name = f"thr={threshold:g} passes={passes}"
+
+        def match(self, image0, image1):
+            model = self.features.model
+            with torch.inference_mode():
+                feats = self.features(image0, image1)
+                model.config = model.config.replace(match_threshold=self.t, fine_iterations=self.n)
+                out = model.match_features(feats)
+            return as_result(out["keypoints0"], out["keypoints1"], out["confidence"])
+
+    try:
+        path = Path(args.weights) if args.weights else default_weights_path(args.variant)
+        photos = Path(os.environ.get("AFFINEFORMER_PHOTOS", "~/.cache/affineformer/photos")).expanduser()
+        train_list = photos / "train-permissive.txt"
+        if not train_list.is_file():
+            raise UserError(f"{train_list} not found: run python scripts/fetch_training_photos.py first")
+        combos = [(float(t), int(n)) for t in args.thresholds.split(",") for n in args.iterations.split(",")]
+        features = Features(build_model(args.variant, weights=str(path)))
+        methods = [Combination(features, t, n) for t, n in combos]
+        benches = {
+            "homography": SyntheticHomography(
+                seed=VALIDATION_SEED, data_root=train_list, max_pairs=args.pairs
+            ),
+            "pose": SyntheticPose(seed=VALIDATION_SEED, max_pairs=args.pairs, cache_dir=args.cache_dir),
+        }
+        results = {
+            k: evaluate(b, methods, EvalConfig(), progress=False)["methods"] for k, b in benches.items()
+        }
+    except UserError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    rows = []
+    for (t, n), m in zip(combos, methods, strict=True):
+        hom, pose = results["homography"][m.name], results["pose"][m.name]
+        score = (hom["auc@5px"] + pose["auc@10"]) / 2
+        rows.append((score, t, n, hom, pose))
+        print(f"{m.name:22s} homography AUC@5px {hom['auc@5px']:5.1f} correct@3px {hom['correct@3px']:6.0f} "
+              f"pose AUC@10 {pose['auc@10']:5.1f} matches {pose['num_matches']:6.0f} -> score {score:5.1f}")
+    best = max(r[0] for r in rows)
+    score, t, n, _, _ = max((r for r in rows if r[0] >= best - 0.5), key=lambda r: (r[1], -r[2]))
+    print(f"chosen: match_threshold={t:g} fine_iterations={n} (score {score:.1f}, best {best:.1f})")
+    if args.write:
+        set_inference_defaults(path, {"match_threshold": t, "fine_iterations": n})
+        print(f"wrote the inference defaults into {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
