@@ -6,13 +6,10 @@
 #   affineformer train --config configs/synthetic-light-stage3.yaml --output runs/stage3 \
 #     --init-weights runs/stage2.safetensors --max-steps N
 # scripts/train_default_light.sh runs all stages from scratch.
-model:
-  variant: light
+base: synthetic-light-stage2.yaml   # everything not restated here (lists are restated whole)
 data:
   batch_size: 1
   val_batch_size: 2
-  num_workers: 0
-  samples_per_epoch: 400
   train:
     - type: synthetic            # procedural textures: no download needed
       weight: 0.5
@@ -42,38 +39,8 @@ data:
       length: 10000
       crop_scale: [1.0, 3.0]
       homography: {max_angle: 50.0, scale: [0.5, 2.0], max_perspective: 0.25, max_translation: 1.0, min_overlap: 0.3}
-  val:
-    - type: synthetic
-      length: 16
-      seed: 12345
-      size: [256, 256]
-      difficulty: 0.4
-      texture_split: val
-loss:
-  lambda_cs: 1.0
-  lambda_flow: 0.1
-  fine_max_matches: 512
-  fine_min_gt: 128
 optim:
   lr: 2.5e-4
-  weight_decay: 0.1
-  warmup: 20
-  warmup_unit: step
-  warmup_start_ratio: 0.1
   milestones: [100]
-  milestone_unit: epoch
-  gamma: 0.5
-  interval: step
 trainer:
-  max_epochs: 30
   seed: 2
-  progress_bar: false
-  accelerator: auto
-  devices: 1
-  precision: auto                # fp32 on CPU, bf16-mixed on GPU
-  gradient_clip_val: 0.5
-  log_every_n_steps: 5
-  checkpoint_every_n_steps: 20
-  keep_checkpoints: 2
-  val_every_n_steps: 200
-  limit_val_batches: 8

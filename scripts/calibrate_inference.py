@@ -35,6 +35,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import torch
 
+    from affineformer.config import model_config
     from affineformer.errors import UserError
     from affineformer.evaluation.benchmarks import SyntheticHomography, SyntheticPose
     from affineformer.evaluation.runner import EvalConfig, evaluate
@@ -75,7 +76,14 @@ def main(argv: list[str] | None = None) -> int:
         train_list = photos / "train-permissive.txt"
         if not train_list.is_file():
             raise UserError(f"{train_list} not found: run python scripts/fetch_training_photos.py first")
-        combos = [(float(t), int(n)) for t in args.thresholds.split(",") for n in args.iterations.split(",")]
+        try:
+            thresholds = [float(t) for t in args.thresholds.split(",")]
+            passes = [int(n) for n in args.iterations.split(",")]
+        except ValueError:
+            raise UserError("--thresholds takes numbers and --iterations integers, comma-separated") from None
+        combos = [(t, n) for t in thresholds for n in passes]
+        for t, n in combos:
+            model_config(args.variant, match_threshold=t, fine_iterations=n)  # one-line error if invalid
         features = Features(build_model(args.variant, weights=str(path)))
         methods = [Combination(features, t, n) for t, n in combos]
         benches = {

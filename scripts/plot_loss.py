@@ -1,9 +1,11 @@
 """Plot the training loss of a run from its Lightning CSV log(s).
 
-    python scripts/plot_loss.py runs/synth docs/img/loss_light.png [--smooth 25]
+    python scripts/plot_loss.py runs/synth docs/img/loss_light.png [--smooth 25] [--medians 200]
 
 Reads every ``metrics*.csv`` under the run folder (resumed runs write several versions), sorts the
-rows by step and plots the total loss and its terms with a moving average.
+rows by step and plots the total loss and its terms with a moving average. Prints the mean loss of the
+first and last 20 log points, and with ``--medians N`` the median of every term over the first and
+last N points (robust to the heavy-tailed per-batch losses of batch-1 runs).
 """
 
 from __future__ import annotations
@@ -47,6 +49,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("run", type=Path)
     ap.add_argument("output", type=Path)
     ap.add_argument("--smooth", type=int, default=25, help="moving-average window in log points")
+    ap.add_argument("--medians", type=int, default=0, help="also print per-term medians of N points")
     args = ap.parse_args(argv)
     data = read_rows(args.run)
     if len(data["step"]) == 0:
@@ -75,6 +78,11 @@ def main(argv: list[str] | None = None) -> int:
         f"{n} log points, steps {data['step'][0]}-{data['step'][-1]}; "
         f"mean loss first 20: {first:.2f}, last 20: {last:.2f}"
     )
+    if args.medians > 0:
+        m = min(args.medians, n)
+        for name, part in (("first", slice(0, m)), ("last", slice(n - m, n))):
+            terms = ", ".join(f"{k} {np.nanmedian(data[k][part]):.3f}" for k in TERMS if k in data)
+            print(f"median of the {name} {m} log points: {terms}")
     return 0
 
 

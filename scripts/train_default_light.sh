@@ -6,7 +6,9 @@
 #          rotation/scale range of the benchmarks, more photo homographies; 1160 steps.
 # Stage 3: configs/synthetic-light-stage3.yaml from the stage-2 weights (fresh optimizer): 384x384,
 #          batch 1, large translations between the views; STAGE3_STEPS steps.
-# About 3 hours on the project's 2-core CPU (1.4-2.1 s/step). Needs the training photos:
+# Then scripts/calibrate_inference.py picks the file's inference defaults (coarse threshold,
+# refinement passes) on validation pairs and writes them into its metadata (a few minutes).
+# About 3.3 hours on the project's 2-core CPU (1.4-2.1 s/step). Needs the training photos:
 # python scripts/fetch_training_photos.py (once).
 # Writes OUT/stage{1,2}.safetensors, OUT/affineformer-light.safetensors and each stage's log.
 set -euo pipefail
@@ -24,4 +26,6 @@ affineformer train --config configs/synthetic-light-stage2.yaml --output "$OUT/s
 affineformer train --config configs/synthetic-light-stage3.yaml --output "$OUT/stage3" \
   --init-weights "$OUT/stage2.safetensors" --max-steps "$STAGE3_STEPS" \
   --export-weights "$OUT/affineformer-light.safetensors" > "$OUT/stage3.log" 2>&1
+python scripts/calibrate_inference.py --weights "$OUT/affineformer-light.safetensors" --write \
+  > "$OUT/calibration.log" 2>&1
 echo "wrote $OUT/affineformer-light.safetensors"

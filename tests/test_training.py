@@ -46,6 +46,27 @@ def test_every_shipped_config_loads(path):
     assert TrainConfig.from_dict(cfg.to_dict()) == cfg  # round trip through plain dicts
 
 
+def test_config_base_merges_mappings_and_replaces_lists(tmp_path):
+    (tmp_path / "a.yaml").write_text(
+        "data:\n  batch_size: 2\n  train:\n"
+        "    - {type: synthetic, length: 4}\n    - {type: synthetic, length: 5}\n"
+        "optim: {lr: 1.0e-3, weight_decay: 0.2}\n"
+    )
+    (tmp_path / "b.yaml").write_text(
+        "base: a.yaml\ndata:\n  train:\n    - {type: synthetic, length: 7}\noptim: {lr: 5.0e-4}\n"
+    )
+    cfg = load_config(tmp_path / "b.yaml")
+    assert cfg.data.batch_size == 2 and [d.kwargs["length"] for d in cfg.data.train] == [7]
+    assert (cfg.optim.lr, cfg.optim.weight_decay) == (5e-4, 0.2)
+    (tmp_path / "a.yaml").write_text("base: b.yaml\n")
+    with pytest.raises(UserError, match="loops back"):
+        load_config(tmp_path / "b.yaml")
+    # the shipped stage configs written on their bases equal the stage they replace
+    stage3 = load_config(REPO / "configs/synthetic-light-stage3.yaml")
+    assert (stage3.data.batch_size, stage3.optim.lr, stage3.trainer.seed) == (1, 2.5e-4, 2)
+    assert stage3.loss == load_config(REPO / "configs/synthetic-light-stage2.yaml").loss
+
+
 def test_stage2_covers_the_viewpoint_range_of_the_synthetic_benchmarks():
     """The second stage of the shipped weights trains on the whole graded range the synthetic
     benchmarks evaluate (their hardest pair: 45 degrees, x2 scale; scene difficulty 1)."""

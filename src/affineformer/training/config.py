@@ -351,16 +351,42 @@ class TrainConfig:
 
 
 def load_config(path: str | Path) -> TrainConfig:
-    """Read and validate a YAML training config."""
+    """Read and validate a YAML training config.
+
+    A config may start from another one: ``base: other.yaml`` (relative to its own folder). Its
+    mappings then merge into the base's key by key, at any depth; every other value, lists included
+    (e.g. ``data.train``), replaces the base's value as a whole.
+    """
+    return TrainConfig.from_dict(read_config_values(path))
+
+
+def read_config_values(path: str | Path, _seen: tuple[Path, ...] = ()) -> dict:
+    """The raw mapping of a YAML config with its ``base:`` chain resolved (see :func:`load_config`)."""
     import yaml
 
     path = Path(path)
     if not path.is_file():
         raise UserError(f"config file not found: {path}")
+    if path.resolve() in _seen:
+        raise UserError(f"{path}: 'base:' chain loops back to this file")
     try:
         values = yaml.safe_load(path.read_text())
     except yaml.YAMLError as exc:
         raise UserError(f"cannot parse {path}: {str(exc).splitlines()[0]}") from None
-    if values is not None and not isinstance(values, dict):
+    if values is None:
+        values = {}
+    if not isinstance(values, dict):
         raise UserError(f"{path} must hold a mapping with sections model, data, loss, optim, trainer")
-    return TrainConfig.from_dict(values)
+    base = values.pop("base", None)
+    if base is None:
+        return values
+    if not isinstance(base, str):
+        raise UserError(f"{path}: 'base' must be a file name, got {base!r}")
+    return _merge(read_config_values(path.parent / base, (*_seen, path.resolve())), values)
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
