@@ -7,7 +7,8 @@ For each pair of the synthetic homography benchmark (collages, or the photos of 
 prints the number of matches, the fraction whose coarse cell centre lies within 8 / 4 px of the
 truth, the fraction of refined matches within 3 / 1 px, and the median coarse and refined errors of
 the matches whose coarse cell is right (< 8 px), and for those the least-squares slope of the refined
-error on the coarse error (0: the refinement removes the coarse error, 1: it leaves it).
+error on the coarse error (0: the refinement removes the coarse error, 1: it leaves it) and their mean
+refined residual (a systematic offset of the refinement shows here).
 ``--threshold`` / ``--passes`` override the weights' inference defaults.
 """
 
@@ -52,7 +53,9 @@ def main(argv: list[str] | None = None) -> int:
         med = "-"
         if ok.any():
             slope = float((rf[ok] * rc[ok]).sum() / max((rc[ok] ** 2).sum(), 1e-12))
-            med = f"{np.median(ec[ok]):.2f} / {np.median(ef[ok]):.2f}, slope {slope:.2f}"
+            dx, dy = rf[ok].mean(0)
+            med = (f"{np.median(ec[ok]):.2f} / {np.median(ef[ok]):.2f}, slope {slope:.2f}, "
+                   f"mean refined residual ({dx:+.2f}, {dy:+.2f}) px")
         print(f"difficulty {pair.info['difficulty']:.2f}: {len(ec)} matches, coarse <8px {np.mean(ok):.2f} "
               f"<4px {np.mean(ec < 4):.2f}, fine <3px {np.mean(ef < 3):.2f} <1px {np.mean(ef < 1):.2f}, "
               f"median coarse / fine error where coarse <8px: {med}")
