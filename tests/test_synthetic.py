@@ -284,3 +284,30 @@ def test_render_speed_320x240():
     for i in range(5):
         render_pair(0, i, textures=ts)
     assert (time.process_time() - t) / 5 < 0.5
+
+
+def test_depth_ground_truth_aligns_image_content_to_a_quarter_pixel():
+    """The depth/pose warp of the rendered pairs agrees with their pixels: image 1 sampled at the warped
+    points matches image 0 best with no shift, and a quarter-pixel shift either way is measurably
+    worse (the fine supervision's sub-pixel targets depend on it)."""
+    from affineformer.supervision import warp_points
+
+    ds = build_dataset("synthetic", size=(192, 160), seed=5, length=2, difficulty=0.3, photometric=False,
+                       supersample=4)
+    err = {}
+    for i in range(len(ds)):
+        s = ds[i]
+        batch = {k: (v[None] if torch.is_tensor(v) else v) for k, v in s.items()}
+        h, w = s["image0"].shape[-2:]
+        ys, xs = np.mgrid[4 : h - 4 : 2, 4 : w - 4 : 2]
+        pts = torch.tensor(np.stack([xs.ravel(), ys.ravel()], 1), dtype=torch.float32)
+        q, valid = warp_points(batch, pts, torch.zeros(len(pts), dtype=torch.long), src=0)
+        q = q.numpy()
+        ok = valid.numpy() & (q[:, 0] > 3) & (q[:, 0] < w - 4) & (q[:, 1] > 3) & (q[:, 1] < h - 4)
+        p = pts.numpy()[ok].astype(int)
+        a = s["image0"][0].numpy()[p[:, 1], p[:, 0]]
+        for d in ((0, 0), (0.25, 0), (-0.25, 0), (0, 0.25), (0, -0.25)):
+            m = (q[ok] + d).astype(np.float32)
+            b = cv2.remap(s["image1"][0].numpy(), m[None, :, 0], m[None, :, 1], cv2.INTER_LINEAR)[0]
+            err[d] = err.get(d, 0.0) + float(np.median(np.abs(a - b)))
+    assert all(err[(0, 0)] < 0.9 * e for d, e in err.items() if d != (0, 0)), err
