@@ -230,8 +230,7 @@ class Matcher:
 
         if max_size is not None and max_size != 0 and max_size < 8:
             raise UserError(f"max_size must be 0 (no resizing) or at least 8 px, got {max_size}")
-        if threshold is not None and not 0.0 <= threshold < 1.0:
-            raise UserError(f"threshold must lie in [0, 1), got {threshold}")
+        # the threshold's range is checked with the other model options (ModelConfig.replace)
         self.device = resolve_device(device)
         self.max_size = max_size
         overrides = {} if threshold is None else {"match_threshold": float(threshold)}

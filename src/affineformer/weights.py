@@ -74,27 +74,37 @@ def read_inference_defaults(path: str | os.PathLike) -> dict:
     path = Path(path)
     if path.suffix != ".safetensors" or not path.is_file():
         return {}
-    from safetensors import safe_open
-
     try:
-        with safe_open(str(path), framework="pt") as f:
-            meta = f.metadata() or {}
+        _, meta = _read_safetensors(path, tensors=False)
         values = json.loads(meta["inference"]) if "inference" in meta else {}
-    except Exception:  # an unreadable file gets its one-line error from read_state_dict
+    except (UserError, ValueError):  # an unreadable file gets its one-line error from read_state_dict
         return {}
     return _check_inference(values, path) if isinstance(values, dict) else {}
 
 
 def set_inference_defaults(path: str | os.PathLike, inference: dict) -> Path:
     """Rewrite the ``.safetensors`` file at ``path`` with ``inference`` as its inference defaults."""
-    from safetensors import safe_open
-
     path = Path(path)
-    state, _ = read_state_dict(path)
-    with safe_open(str(path), framework="pt") as f:
-        meta = dict(f.metadata() or {})
+    if not path.is_file():
+        raise UserError(f"weights file not found: {path}")
+    state, meta = _read_safetensors(path)
     meta["inference"] = json.dumps(_check_inference(inference, path))
     return _write_safetensors(state, meta, path)
+
+
+def _read_safetensors(path: Path, tensors: bool = True) -> tuple[dict[str, torch.Tensor], dict]:
+    """Tensors (``{}`` unless ``tensors``) and metadata of a ``.safetensors`` file; UserError if corrupt."""
+    from safetensors import safe_open
+
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            meta = dict(f.metadata() or {})
+            state = {k: f.get_tensor(k) for k in f.keys()} if tensors else {}
+    except Exception as exc:  # safetensors raises several types for corrupt files
+        raise UserError(
+            f"cannot read weights file {path}: not a valid safetensors file ({type(exc).__name__})"
+        ) from None
+    return state, meta
 
 
 def _write_safetensors(state: dict, meta: dict, path: Path) -> Path:
@@ -119,16 +129,7 @@ def read_state_dict(path: str | os.PathLike) -> tuple[dict[str, torch.Tensor], d
     if not path.is_file():
         raise UserError(f"weights file not found: {path}")
     if path.suffix == ".safetensors":
-        from safetensors import safe_open
-
-        try:
-            with safe_open(str(path), framework="pt") as f:
-                meta = f.metadata() or {}
-                state = {k: f.get_tensor(k) for k in f.keys()}
-        except Exception as exc:  # safetensors raises several types for corrupt files
-            raise UserError(
-                f"cannot read weights file {path}: not a valid safetensors file ({type(exc).__name__})"
-            ) from None
+        state, meta = _read_safetensors(path)
         cfg = json.loads(meta["config"]) if "config" in meta else {}
         return state, cfg
     try:
