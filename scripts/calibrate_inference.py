@@ -39,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     from affineformer.errors import UserError
     from affineformer.evaluation.benchmarks import SyntheticHomography, SyntheticPose
     from affineformer.evaluation.runner import EvalConfig, evaluate
-    from affineformer.methods.base import as_result, to_float
+    from affineformer.methods.base import as_result, to_tensor
     from affineformer.model import build_model
     from affineformer.weights import default_weights_path, set_inference_defaults
 
@@ -52,8 +52,7 @@ def main(argv: list[str] | None = None) -> int:
 
         def __call__(self, image0, image1):
             if self.key != (id(image0), id(image1)):
-                batch = {k: torch.from_numpy(to_float(v))[None, None] for k, v in (("image0", image0),
-                                                                                   ("image1", image1))}
+                batch = {"image0": to_tensor(image0), "image1": to_tensor(image1)}
                 self.key, self.feats = (id(image0), id(image1)), self.model.extract(batch, keep_sim=False)
             return self.feats
 

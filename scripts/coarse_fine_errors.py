@@ -32,15 +32,14 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     from affineformer.evaluation.benchmarks import SyntheticHomography
     from affineformer.geometry import apply_homography
-    from affineformer.methods.base import to_float
+    from affineformer.methods.base import to_tensor
     from affineformer.model import build_model
 
     overrides = {k: v for k, v in (("match_threshold", args.threshold), ("fine_iterations", args.passes))
                  if v is not None}
     model = build_model(args.variant, weights=args.weights, **overrides)
     for pair in SyntheticHomography(data_root=args.data_root, max_pairs=args.max_pairs):
-        batch = {k: torch.from_numpy(to_float(v))[None, None]
-                 for k, v in (("image0", pair.image0), ("image1", pair.image1))}
+        batch = {"image0": to_tensor(pair.image0), "image1": to_tensor(pair.image1)}
         with torch.no_grad():
             f = model.extract(batch, keep_sim=False)
             mt = model.coarse_matches(f)

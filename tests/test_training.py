@@ -271,6 +271,44 @@ def test_resume_restores_step_optimizer_and_schedule_then_exports(tmp_path):
         torch.testing.assert_close(ft["state_dict"][f"model.{k}"], v.detach(), atol=1e-6, rtol=0)
 
 
+def test_weight_average_is_the_ema_of_the_raw_steps_and_is_exported(tmp_path):
+    """trainer.ema_decay d: after steps w1, w2, w3 the average is w1, then d*w1 + (1-d)*w2, ...;
+    checkpoints hold it as ``state_dict`` (so the export) and the raw weights for resuming."""
+    from safetensors.torch import load_file
+
+    cfg = TrainConfig.from_dict(_tiny_config(_write_images(tmp_path / "img"), samples_per_epoch=8,
+                                             max_steps=3, ema_decay=0.5, checkpoint_every_n_steps=1,
+                                             keep_checkpoints=3))
+    out = tmp_path / "run"
+    train(cfg, out, export_path=tmp_path / "w.safetensors")
+    steps = [torch.load(out / "checkpoints" / f"step{i:07d}.ckpt", map_location="cpu", weights_only=True)
+             for i in (1, 2, 3)]
+    raw = [s["current_model_state"] for s in steps]
+    avg = steps[-1]["state_dict"]
+    exported = load_file(tmp_path / "w.safetensors")
+    moved = 0
+    for name, _ in AffineFormerModule({"variant": "light"}).named_parameters():
+        expect = 0.25 * raw[0][name] + 0.25 * raw[1][name] + 0.5 * raw[2][name]
+        torch.testing.assert_close(avg[name], expect, atol=1e-6, rtol=1e-5)
+        half = exported[name.removeprefix("model.")].float()
+        torch.testing.assert_close(half, expect, atol=2e-3, rtol=1e-3)
+        moved += not torch.equal(raw[2][name], avg[name])
+    assert moved > 10  # the raw weights did move away from their average
+    # Resume: the raw weights continue (not the average) and the average keeps its history.
+    resumed = torch.load(train(cfg.replace("trainer", max_steps=4), out, resume=True), map_location="cpu",
+                         weights_only=True)
+    assert resumed["global_step"] == 4 and int(resumed["averaging_state"]["n_averaged"]) == 4
+    k = "model.refiner.net.0.weight"
+    expect = 0.5 * avg[k] + 0.5 * resumed["current_model_state"][k]
+    torch.testing.assert_close(resumed["state_dict"][k], expect)
+    # A last.ckpt written when training ends (here: the epoch runs out) keeps the raw weights apart.
+    at_end = cfg.replace("trainer", max_steps=-1, max_epochs=1, checkpoint_every_n_steps=100)
+    end = torch.load(train(at_end, tmp_path / "epoch"), map_location="cpu", weights_only=True)
+    assert end["global_step"] == 8 and not torch.equal(end["state_dict"][k], end["current_model_state"][k])
+    with pytest.raises(UserError):
+        TrainConfig.from_dict({"trainer": {"ema_decay": 1.0}})
+
+
 def test_train_command_help_and_bad_config(tmp_path):
     from affineformer.cli import main
 

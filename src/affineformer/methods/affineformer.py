@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import UserError
-from .base import MatchResult, as_result, to_float
+from .base import MatchResult, as_result, to_tensor
 
 
 class AffineFormerMatcher:
@@ -34,9 +34,7 @@ class AffineFormerMatcher:
     def match(self, image0: np.ndarray, image1: np.ndarray) -> MatchResult:
         import torch
 
-        def t(img: np.ndarray) -> torch.Tensor:
-            return torch.from_numpy(np.ascontiguousarray(to_float(img)))[None, None].to(self.device)
-
         with torch.inference_mode():
-            out = self.model({"image0": t(image0), "image1": t(image1)})
+            t0, t1 = to_tensor(image0, self.device), to_tensor(image1, self.device)
+            out = self.model({"image0": t0, "image1": t1})
         return as_result(out["keypoints0"], out["keypoints1"], out["confidence"])

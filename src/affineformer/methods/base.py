@@ -54,6 +54,14 @@ def to_float(image: np.ndarray) -> np.ndarray:
     return np.clip(image, 0.0, 1.0).astype(np.float32)
 
 
+def to_tensor(image: np.ndarray, device="cpu", channels: int = 1):
+    """Grayscale image -> ``(1, channels, H, W)`` float32 torch tensor in [0, 1] on ``device``."""
+    import torch
+
+    t = torch.from_numpy(np.ascontiguousarray(to_float(image)))[None, None].to(device)
+    return t.expand(1, channels, *t.shape[-2:]).contiguous() if channels != 1 else t
+
+
 def empty_result() -> MatchResult:
     """No matches."""
     return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0,))

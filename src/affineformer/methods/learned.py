@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import UserError
-from .base import MatchResult, as_result, empty_result, to_float
+from .base import MatchResult, as_result, empty_result, to_tensor
 
 MAX_KEYPOINTS = 2048
 
@@ -34,14 +34,6 @@ def _device(device: str | None):
         return torch.device(device)
     except RuntimeError as exc:
         raise UserError(f"bad device {device!r}: {exc}") from exc
-
-
-def _tensor(image: np.ndarray, device, channels: int = 1):
-    """Grayscale image -> ``(1, channels, H, W)`` float32 tensor in [0, 1]."""
-    import torch
-
-    t = torch.from_numpy(np.ascontiguousarray(to_float(image)))[None, None].to(device)
-    return t.expand(1, channels, *t.shape[-2:]).contiguous() if channels != 1 else t
 
 
 def package_file(package: str, *parts: str, hint: str) -> Path:
@@ -88,8 +80,8 @@ class XFeatMatcher:
         import torch
 
         with torch.inference_mode():
-            f0 = self.model.detectAndCompute(_tensor(image0, self.device))[0]
-            f1 = self.model.detectAndCompute(_tensor(image1, self.device))[0]
+            f0 = self.model.detectAndCompute(to_tensor(image0, self.device))[0]
+            f1 = self.model.detectAndCompute(to_tensor(image1, self.device))[0]
             if len(f0["keypoints"]) == 0 or len(f1["keypoints"]) == 0:
                 return empty_result()
             i0, i1 = self.model.match(f0["descriptors"], f1["descriptors"], min_cossim=-1)
@@ -152,7 +144,7 @@ class LightGlueMatcher:
         self.matcher.eval().to(self.device)
 
     def _extract(self, image: np.ndarray):
-        t = _tensor(image, self.device, channels=3)
+        t = to_tensor(image, self.device, channels=3)
         if self.features == "disk":
             f = self.extractor(
                 t, n=self.max_keypoints, window_size=5, score_threshold=0.0, pad_if_not_divisible=True
@@ -216,5 +208,6 @@ class KorniaLoFTRMatcher:
         import torch
 
         with torch.inference_mode():
-            out = self.model({"image0": _tensor(image0, self.device), "image1": _tensor(image1, self.device)})
+            t0, t1 = to_tensor(image0, self.device), to_tensor(image1, self.device)
+            out = self.model({"image0": t0, "image1": t1})
         return as_result(out["keypoints0"] - 0.5, out["keypoints1"] - 0.5, out["confidence"])

@@ -280,7 +280,12 @@ class OptimSection:
 @dataclass(frozen=True)
 class TrainerSection:
     """Lightning Trainer settings. ``precision`` "auto": bf16-mixed on GPU, 32-true on CPU.
-    ``max_steps`` counts optimizer steps in total (a resumed run continues to it)."""
+    ``max_steps`` counts optimizer steps in total (a resumed run continues to it).
+    ``ema_decay``: keep an exponential moving average of the weights (and BatchNorm statistics) with
+    this decay per optimizer step (Lightning's ``EMAWeightAveraging``); validation, checkpoints'
+    ``state_dict`` and so the exported weights then hold the average (the raw weights travel in the
+    checkpoint for resuming). Not in the paper: at batch 1 on a CPU the raw weights random-walk from
+    step to step (docs/weights.md, stage 4), and the average removes that noise."""
 
     max_epochs: int = 30
     max_steps: int = -1
@@ -300,8 +305,11 @@ class TrainerSection:
     tensorboard: bool = False
     progress_bar: bool = True
     seed: int = 0
+    ema_decay: float | None = None
 
     def __post_init__(self) -> None:
+        if self.ema_decay is not None and not 0.0 < self.ema_decay < 1.0:
+            raise UserError(f"trainer.ema_decay must be in (0, 1) or null, got {self.ema_decay}")
         if self.accelerator not in ("auto", "cpu", "gpu", "cuda", "mps"):
             raise UserError(f"trainer.accelerator must be auto, cpu or gpu, got {self.accelerator!r}")
         if self.log_every_n_steps < 1 or self.checkpoint_every_n_steps < 1:

@@ -86,6 +86,21 @@ def _last_checkpoint_callback(path: Path, every_n_steps: int):
     return LastCheckpoint()
 
 
+def _weight_average_callback(decay: float):
+    """Lightning's ``EMAWeightAveraging`` (weights and buffers, every optimizer step), except that it
+    leaves the raw weights in the model when training ends. Lightning copies the average into the
+    model there, so a ``last.ckpt`` written at the end (a time limit or the last epoch) would store
+    the average as the raw weights too and a ``--resume`` would continue from the average. The
+    average still reaches the checkpoints' ``state_dict``, hence ``--export-weights``."""
+    from lightning.pytorch.callbacks import EMAWeightAveraging
+
+    class RawAtEnd(EMAWeightAveraging):
+        def on_train_end(self, trainer, pl_module) -> None:
+            pass
+
+    return RawAtEnd(decay=decay)
+
+
 def _loggers(output: Path, cfg: TrainConfig) -> list:
     from lightning.pytorch.loggers import CSVLogger
 
@@ -119,7 +134,9 @@ def build_trainer(cfg: TrainConfig, output: Path):
         every_n_train_steps=t.checkpoint_every_n_steps, save_last=False, save_top_k=t.keep_checkpoints,
         monitor="step", mode="max",
     )
-    callbacks = [ckpt, _last_checkpoint_callback(checkpoint_dir(output) / LAST, t.checkpoint_every_n_steps)]
+    # the average first, so that a checkpoint written at a step holds that step's average
+    callbacks = [] if t.ema_decay is None else [_weight_average_callback(t.ema_decay)]
+    callbacks += [ckpt, _last_checkpoint_callback(checkpoint_dir(output) / LAST, t.checkpoint_every_n_steps)]
     if t.progress_bar:
         callbacks.append(TQDMProgressBar(refresh_rate=1))
     has_val = bool(cfg.data.val)
