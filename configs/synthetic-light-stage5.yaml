@@ -6,6 +6,7 @@
 # raw step is a noisy sample of what it learned:
 #   affineformer train --config configs/synthetic-light-stage5.yaml --output runs/stage5 \
 #     --init-weights runs/stage3.safetensors --max-minutes N
+# Shipped on 2026-12-14: 2901 steps in 88 minutes, chosen on validation pairs over stage 3 (docs/weights.md).
 base: synthetic-light-stage3.yaml   # everything not restated here (lists are restated whole)
 data:
   train:

@@ -6,16 +6,20 @@
 #          rotation/scale range of the benchmarks, more photo homographies; 1160 steps.
 # Stage 3: configs/synthetic-light-stage3.yaml from the stage-2 weights (fresh optimizer): 384x384,
 #          batch 1, large translations between the views; STAGE3_STEPS steps.
+# Stage 5: configs/synthetic-light-stage5.yaml from the stage-3 weights (fresh optimizer): the same
+#          data with new scene seeds, exporting the moving average of the weights; STAGE5_STEPS steps.
+#          (Stage 4, configs/synthetic-light-stage4.yaml, was tried and not kept: docs/weights.md.)
 # Then scripts/calibrate_inference.py picks the file's inference defaults (coarse threshold,
 # refinement passes) on validation pairs and writes them into its metadata (a few minutes).
-# About 3.3 hours on the project's 2-core CPU (1.4-2.1 s/step). Needs the training photos:
+# About 4.8 hours on the project's 2-core CPU (1.4-2.1 s/step). Needs the training photos:
 # python scripts/fetch_training_photos.py (once).
-# Writes OUT/stage{1,2}.safetensors, OUT/affineformer-light.safetensors and each stage's log.
+# Writes OUT/stage{1,2,3}.safetensors, OUT/affineformer-light.safetensors and each stage's log.
 set -euo pipefail
 OUT=${1:?usage: train_default_light.sh OUT}
 STAGE1_STEPS=${STAGE1_STEPS:-1960}
 STAGE2_STEPS=${STAGE2_STEPS:-1160}
 STAGE3_STEPS=${STAGE3_STEPS:-3721}
+STAGE5_STEPS=${STAGE5_STEPS:-2901}
 export AFFINEFORMER_PHOTOS=${AFFINEFORMER_PHOTOS:-$HOME/.cache/affineformer/photos}
 mkdir -p "$OUT"
 affineformer train --config configs/synthetic-light.yaml --output "$OUT/stage1" \
@@ -25,7 +29,10 @@ affineformer train --config configs/synthetic-light-stage2.yaml --output "$OUT/s
   --export-weights "$OUT/stage2.safetensors" > "$OUT/stage2.log" 2>&1
 affineformer train --config configs/synthetic-light-stage3.yaml --output "$OUT/stage3" \
   --init-weights "$OUT/stage2.safetensors" --max-steps "$STAGE3_STEPS" \
-  --export-weights "$OUT/affineformer-light.safetensors" > "$OUT/stage3.log" 2>&1
-python scripts/calibrate_inference.py --weights "$OUT/affineformer-light.safetensors" --write \
+  --export-weights "$OUT/stage3.safetensors" > "$OUT/stage3.log" 2>&1
+affineformer train --config configs/synthetic-light-stage5.yaml --output "$OUT/stage5" \
+  --init-weights "$OUT/stage3.safetensors" --max-steps "$STAGE5_STEPS" \
+  --export-weights "$OUT/affineformer-light.safetensors" > "$OUT/stage5.log" 2>&1
+python scripts/calibrate_inference.py --weights "$OUT/affineformer-light.safetensors" --iterations 1,2,3,4 --write \
   > "$OUT/calibration.log" 2>&1
 echo "wrote $OUT/affineformer-light.safetensors"
