@@ -69,3 +69,5 @@ trainer:
   keep_checkpoints: 2
   val_every_n_steps: 200
   limit_val_batches: 8
+  ema_decay: 0.995               # moving average of the weights over about the last 200 steps (docs/weights.md, stage 5);
+                                 # shorter than the CPU stages' 0.999 because a 9-minute GPU run has only a few hundred steps
