@@ -424,3 +424,22 @@ def test_image_list_data_root_skips_masks(tmp_path):
     assert [f.name for f in image_files(tmp_path / "p")] == ["a.jpg", "b.jpg"]
     with pytest.raises(UserError):
         image_files(tmp_path / "missing.txt")
+
+
+def test_cost_benchmark_runs_the_shipped_defaults_on_the_sample_pair(capsys):
+    from affineformer import weights
+    from affineformer.benchmarking import cost
+    from affineformer.commands import bench
+
+    args = cli.build_parser().parse_args(["bench", "cost", "--images", "sample"])
+    assert bench.cost_argv(args) == ["--images", "sample"]
+    batch = cost.make_batch(96, 128, images="sample")
+    assert batch["image0"].shape == (1, 1, 96, 128) and 0.0 <= float(batch["image1"].min())
+    assert float(batch["image0"].std()) > 0.05  # real content, not a constant image
+    model = cost.make_model("affineformer-light-shipped")
+    shipped = weights.read_inference_defaults(weights.default_weights_path("light"))
+    assert model.config.fine_iterations == shipped["fine_iterations"]
+    assert model.config.match_threshold == shipped["match_threshold"]
+    assert cost.make_model("affineformer-light").config.fine_iterations == 1  # the paper's single pass
+    assert cost.main(["--models", "affineformer-tiny", "--no-memory"]) == 2
+    assert "unknown model 'affineformer-tiny'" in capsys.readouterr().err

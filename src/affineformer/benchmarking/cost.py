@@ -6,6 +6,10 @@ Multiply-adds are torch's FLOP counter divided by 2 (it counts 2 FLOPs per multi
 ratios to LoFTR are meaningful on a shared machine even when absolute times drift. Peak memory is the
 peak resident-set growth of a fresh subprocess running one forward pass.
 
+A model name ending in ``-shipped`` runs the package's weights with their inference defaults (more
+coarse matches and refinement passes than the paper's single pass); its cost depends on the number of
+matches, so measure it on a real pair (``--images sample``: the bundled sample pair, resized).
+
 Run: ``python benchmarks/cost.py`` or ``affineformer bench cost``.
 """
 
@@ -20,6 +24,8 @@ import time
 
 import torch
 
+from affineformer.errors import UserError
+
 PAPER = {  # Tab. "cost" of the paper (parameters in M, G multiply-adds at 1152x1152)
     "affineformer-full": {"params_m": 12.8, "gmacs_1152": 1678},
     "affineformer-light": {"params_m": 2.1, "gmacs_1152": 265},
@@ -31,7 +37,14 @@ PAPER = {  # Tab. "cost" of the paper (parameters in M, G multiply-adds at 1152x
 BASELINES = ("loftr (kornia)", "loftr (kornia) channels-last")
 
 
+#: Suffix of a model name that runs the shipped weights with their inference defaults (coarse
+#: threshold, refinement passes) instead of random weights and the paper's single pass.
+SHIPPED = "-shipped"
+
+
 def make_model(name: str) -> torch.nn.Module:
+    """``affineformer-{full,light}`` (random weights, the paper's settings), the same with
+    :data:`SHIPPED` appended (the package's weights and defaults), or one of :data:`BASELINES`."""
     if name in BASELINES:
         from kornia.feature import LoFTR
 
@@ -39,19 +52,38 @@ def make_model(name: str) -> torch.nn.Module:
         return model.to(memory_format=torch.channels_last) if "channels-last" in name else model
     from affineformer.model import build_model
 
-    return build_model(name.split("-")[1], weights=None).eval()
+    parts = name.removesuffix(SHIPPED).split("-")
+    if len(parts) != 2 or parts[0] != "affineformer" or parts[1] not in ("full", "light"):
+        raise UserError(f"unknown model {name!r}: use affineformer-full, affineformer-light (either "
+                        f"with {SHIPPED!r} appended) or one of {', '.join(BASELINES)}")
+    return build_model(parts[1], weights="default" if name.endswith(SHIPPED) else None).eval()
 
 
-def make_batch(h: int, w: int, seed: int = 0) -> dict:
+def make_batch(h: int, w: int, seed: int = 0, images: str = "noise") -> dict:
+    """``{"image0", "image1"}`` ``(1, 1, h, w)`` in [0, 1]: uniform noise, or with ``images="sample"``
+    the bundled sample pair resized to ``w x h`` (real content, so the number of coarse matches, and
+    with it the refinement's cost, is that of a real pair once the weights are trained)."""
+    if images == "sample":
+        from pathlib import Path
+
+        import cv2
+
+        from affineformer.data.common import read_gray
+
+        assets = Path(__file__).resolve().parents[1] / "assets"
+        pair = (cv2.resize(read_gray(assets / f"sample{i}.jpg"), (w, h)) for i in (0, 1))
+        return {f"image{i}": torch.from_numpy(img)[None, None] for i, img in enumerate(pair)}
+    if images != "noise":
+        raise UserError(f"unknown --images {images!r}: use noise or sample")
     g = torch.Generator().manual_seed(seed)
     return {"image0": torch.rand(1, 1, h, w, generator=g), "image1": torch.rand(1, 1, h, w, generator=g)}
 
 
-def count_gmacs(model: torch.nn.Module, h: int, w: int) -> float:
+def count_gmacs(model: torch.nn.Module, h: int, w: int, images: str = "noise") -> float:
     from torch.utils.flop_counter import FlopCounterMode
 
     with torch.inference_mode(), FlopCounterMode(display=False) as counter:
-        model(make_batch(h, w))
+        model(make_batch(h, w, images=images))
     return counter.get_total_flops() / 2e9
 
 
@@ -65,12 +97,12 @@ def _vm_hwm_mb() -> float:
     raise RuntimeError("VmHWM not available")
 
 
-def peak_memory_mb(name: str, h: int, w: int) -> float:
+def peak_memory_mb(name: str, h: int, w: int, images: str = "noise") -> float:
     """Peak RSS growth (MB) of one forward pass, measured in a fresh process (Linux)."""
     code = (
         "import torch;"
         "from affineformer.benchmarking.cost import make_model, make_batch, _vm_hwm_mb;"
-        f"m = make_model({name!r}); b = make_batch({h}, {w});"
+        f"m = make_model({name!r}); b = make_batch({h}, {w}, images={images!r});"
         "base = _vm_hwm_mb(); torch.set_grad_enabled(False); m(b);"
         "print(_vm_hwm_mb() - base)"
     )
@@ -85,6 +117,7 @@ def run(
     flops_sizes: list[tuple[int, int]],
     threads: int | None,
     memory: bool,
+    images: str = "noise",
 ) -> list[dict]:
     if threads:
         torch.set_num_threads(threads)
@@ -94,8 +127,8 @@ def run(
     }
     for n, m in built.items():
         for h, w in flops_sizes:
-            rows[n][f"gmacs_{w}x{h}"] = count_gmacs(m, h, w)
-    batch = make_batch(*latency_hw)
+            rows[n][f"gmacs_{w}x{h}"] = count_gmacs(m, h, w, images)
+    batch = make_batch(*latency_hw, images=images)
     times: dict[str, list[float]] = {n: [] for n in models}
     with torch.inference_mode():
         for m in built.values():  # warm-up
@@ -111,7 +144,7 @@ def run(
             if base in times:
                 rows[n][key] = statistics.median(times[n]) / statistics.median(times[base])
         if memory:
-            rows[n]["peak_mem_mb"] = peak_memory_mb(n, *latency_hw)
+            rows[n]["peak_mem_mb"] = peak_memory_mb(n, *latency_hw, images)
     return list(rows.values())
 
 
@@ -143,20 +176,27 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--no-memory", action="store_true")
     ap.add_argument("--json", default=None, help="also write the rows to this JSON file")
+    ap.add_argument("--images", default="noise", choices=("noise", "sample"),
+                    help="input pair: uniform noise, or the bundled sample pair resized")
     args = ap.parse_args(argv)
 
     def hw(s: str) -> tuple[int, int]:
         w, h = (int(v) for v in s.lower().split("x"))
         return h, w
 
-    rows = run(
-        [m.strip() for m in args.models.split(",")],
-        args.repeats,
-        hw(args.latency_size),
-        [hw(s) for s in args.flops_sizes.split(",")],
-        args.threads,
-        not args.no_memory,
-    )
+    try:
+        rows = run(
+            [m.strip() for m in args.models.split(",")],
+            args.repeats,
+            hw(args.latency_size),
+            [hw(s) for s in args.flops_sizes.split(",")],
+            args.threads,
+            not args.no_memory,
+            args.images,
+        )
+    except UserError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     print(format_table(rows, hw(args.latency_size)))
     if args.json:
         with open(args.json, "w") as f:

@@ -8,23 +8,29 @@ EPILOG = """\
 Wraps affineformer.benchmarking.cost (also runnable as 'python benchmarks/cost.py'): parameter
 counts, multiply-adds (torch's FLOP counter / 2) at each --flops-sizes, median CPU latency and peak
 memory at --latency-size, for both AffineFormer variants and kornia's LoFTR architecture (random
-weights: weights do not change the cost).
+weights: weights do not change the cost of one pass). A model name ending in -shipped runs the
+package's weights with their inference defaults (coarse threshold, refinement passes), whose cost
+depends on the number of matches: measure it with --images sample (a real pair), not on noise.
 
 Examples:
   affineformer bench cost
   affineformer bench cost --models affineformer-light --latency-size 640x480 --repeats 3
   affineformer bench cost --flops-sizes 1152x1152 --no-memory --json cost.json
+  affineformer bench cost --images sample \
+      --models affineformer-light,affineformer-light-shipped,'loftr (kornia)'
 """
 
 #: Options of ``affineformer.benchmarking.cost.main``, mirrored so that ``--help`` stays import-free.
 _COST_OPTIONS = (
-    ("--models", {"help": "comma-separated: affineformer-full, affineformer-light, 'loftr (kornia)'"}),
+    ("--models", {"help": "comma-separated: affineformer-full, affineformer-light (append -shipped for "
+                  "the shipped weights and inference defaults), 'loftr (kornia)'"}),
     ("--repeats", {"type": int, "help": "latency repeats (median reported)"}),
     ("--latency-size", {"help": "WxH for latency and memory (default 640x480)"}),
     ("--flops-sizes", {"help": "comma-separated WxH for multiply-adds (default 1152x1152,640x480)"}),
     ("--threads", {"type": int, "help": "torch CPU threads"}),
     ("--no-memory", {"action": "store_true", "help": "skip the peak-memory subprocesses"}),
     ("--json", {"help": "also write the rows to this JSON file"}),
+    ("--images", {"choices": ("noise", "sample"), "help": "input: noise (default) or the sample pair"}),
 )
 
 
