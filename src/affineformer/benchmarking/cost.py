@@ -41,6 +41,9 @@ BASELINES = ("loftr (kornia)", "loftr (kornia) channels-last")
 #: threshold, refinement passes) instead of random weights and the paper's single pass.
 SHIPPED = "-shipped"
 
+#: Input pairs of :func:`make_batch`.
+IMAGES = ("noise", "sample")
+
 
 def make_model(name: str) -> torch.nn.Module:
     """``affineformer-{full,light}`` (random weights, the paper's settings), the same with
@@ -50,12 +53,14 @@ def make_model(name: str) -> torch.nn.Module:
 
         model = LoFTR(pretrained=None).eval()
         return model.to(memory_format=torch.channels_last) if "channels-last" in name else model
+    from affineformer.config import PRESETS
     from affineformer.model import build_model
 
     parts = name.removesuffix(SHIPPED).split("-")
-    if len(parts) != 2 or parts[0] != "affineformer" or parts[1] not in ("full", "light"):
-        raise UserError(f"unknown model {name!r}: use affineformer-full, affineformer-light (either "
-                        f"with {SHIPPED!r} appended) or one of {', '.join(BASELINES)}")
+    if len(parts) != 2 or parts[0] != "affineformer" or parts[1] not in PRESETS:
+        names = ", ".join(f"affineformer-{v}" for v in PRESETS)
+        raise UserError(f"unknown model {name!r}: use {names} (either with {SHIPPED!r} appended) "
+                        f"or one of {', '.join(BASELINES)}")
     return build_model(parts[1], weights="default" if name.endswith(SHIPPED) else None).eval()
 
 
@@ -73,8 +78,8 @@ def make_batch(h: int, w: int, seed: int = 0, images: str = "noise") -> dict:
         assets = Path(__file__).resolve().parents[1] / "assets"
         pair = (cv2.resize(read_gray(assets / f"sample{i}.jpg"), (w, h)) for i in (0, 1))
         return {f"image{i}": torch.from_numpy(img)[None, None] for i, img in enumerate(pair)}
-    if images != "noise":
-        raise UserError(f"unknown --images {images!r}: use noise or sample")
+    if images not in IMAGES:
+        raise UserError(f"unknown --images {images!r}: use {' or '.join(IMAGES)}")
     g = torch.Generator().manual_seed(seed)
     return {"image0": torch.rand(1, 1, h, w, generator=g), "image1": torch.rand(1, 1, h, w, generator=g)}
 
@@ -176,7 +181,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--no-memory", action="store_true")
     ap.add_argument("--json", default=None, help="also write the rows to this JSON file")
-    ap.add_argument("--images", default="noise", choices=("noise", "sample"),
+    ap.add_argument("--images", default="noise", choices=IMAGES,
                     help="input pair: uniform noise, or the bundled sample pair resized")
     args = ap.parse_args(argv)
 
