@@ -8,7 +8,7 @@
 #          batch 1, large translations between the views; STAGE3_STEPS steps.
 # Stage 5: configs/synthetic-light-stage5.yaml from the stage-3 weights (fresh optimizer): the same
 #          data with new scene seeds, exporting the moving average of the weights; STAGE5_STEPS steps.
-#          (Stages 4 and 6, configs/synthetic-light-stage{4,6}.yaml, were tried and not kept: docs/weights.md.)
+#          (Stages 4, 6 and 7, configs/synthetic-light-stage{4,6,7}.yaml, were tried and not kept: docs/weights.md.)
 # Then scripts/calibrate_inference.py picks the file's inference defaults (coarse threshold,
 # refinement passes) on validation pairs and writes them into its metadata (a few minutes).
 # About 4.8 hours on the project's 2-core CPU (1.4-2.1 s/step). Needs the training photos:
