@@ -60,6 +60,6 @@ trainer:
   seed: 7
   ema_decay: 0.999               # averages over about the last 1000 steps
 optim:
-  lr: 1.25e-4                    # half of stages 3-6
+  lr: 1.25e-4                    # half of stages 3, 5 and 6
   milestones: [1700]
   milestone_unit: step
