@@ -1,14 +1,24 @@
-"""Pick a weights file's inference defaults (coarse match threshold, refinement passes) on validation pairs.
+"""Pick a weights file's inference defaults (coarse match threshold, refinement passes, prewarp) on
+validation pairs.
 
-    python scripts/calibrate_inference.py [--weights PATH] [--pairs 24] [--write]
+    python scripts/calibrate_inference.py [--weights PATH] [--pairs 24] [--pose-pairs N] [--write]
 
 Validation data, never the benchmarks' pairs or the held-out photos: photo homographies of the
 *training* photos (``$AFFINEFORMER_PHOTOS/train-permissive.txt``) and rendered synthetic scenes, both
 from scene stream 777 (the synthetic benchmarks use 150001 / 150002). Every combination of
-``--thresholds`` x ``--iterations`` runs through ``affineformer.evaluation`` (OpenCV RANSAC); the
-score is the mean of the two bar metrics of docs/weights.md, homography AUC@5px and pose AUC@10.
-Within 0.5 points of the best, the highest threshold and the fewest passes win. ``--write`` stores the
-choice in the file's metadata (key "inference"), which ``build_model`` then applies by default.
+``--thresholds`` x ``--iterations`` x ``--prewarp`` runs through ``affineformer.evaluation`` (OpenCV
+RANSAC); the score is the mean of the two bar metrics of docs/weights.md, homography AUC@5px and pose
+AUC@10.
+
+- Threshold and passes: among the rows without prewarp ("none"), within 0.5 points of the best, the
+  highest threshold and the fewest passes win.
+- Prewarp: at that threshold and pass count, a mode replaces "none" only if its score is at least 1
+  point higher, its homography AUC@10px is not lower and its pose AUC@10 is at most 2 points lower
+  (the pose half over a few dozen rendered pairs is noisy). Among such modes the highest score wins;
+  within 0.5 points, the earlier (simpler) one of affineformer.prewarp.MODES.
+
+``--write`` stores the choice in the file's metadata (key "inference"), which ``build_model`` then
+applies by default.
 """
 
 from __future__ import annotations
@@ -26,8 +36,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--weights", default=None, help="a .safetensors file (default: the shipped weights)")
     ap.add_argument("--variant", default="light")
     ap.add_argument("--pairs", type=int, default=24, help="validation pairs per benchmark")
+    ap.add_argument("--pose-pairs", type=int, default=None, help="rendered pose pairs (default: --pairs)")
     ap.add_argument("--thresholds", default="0.01,0.02,0.05,0.1,0.2")
     ap.add_argument("--iterations", default="1,2,3")
+    ap.add_argument("--prewarp", default="none", help="comma-separated modes of affineformer.prewarp.MODES")
     ap.add_argument("--cache-dir", default=str(Path("~/.cache/affineformer/validation").expanduser()),
                     help="where rendered validation scenes are kept between runs")
     ap.add_argument("--write", action="store_true", help="store the choice in the weights file")
@@ -41,6 +53,7 @@ def main(argv: list[str] | None = None) -> int:
     from affineformer.evaluation.runner import EvalConfig, evaluate
     from affineformer.methods.base import as_result, to_tensor
     from affineformer.model import build_model
+    from affineformer.prewarp import MODES, rematch
     from affineformer.weights import default_weights_path, set_inference_defaults
 
     class Features:
@@ -52,21 +65,22 @@ def main(argv: list[str] | None = None) -> int:
 
         def __call__(self, image0, image1):
             if self.key != (id(image0), id(image1)):
-                batch = {"image0": to_tensor(image0), "image1": to_tensor(image1)}
-                self.key, self.feats = (id(image0), id(image1)), self.model.extract(batch, keep_sim=False)
+                self.batch = {"image0": to_tensor(image0), "image1": to_tensor(image1)}
+                self.key = (id(image0), id(image1))
+                self.feats = self.model.extract(self.batch, keep_sim=False)
             return self.feats
 
     class Combination:
-        def __init__(self, features, threshold, passes):
-            self.features, self.t, self.n = features, threshold, passes
-            self.name = f"thr={threshold:g} passes={passes}"
+        def __init__(self, features, threshold, passes, prewarp):
+            self.features, self.t, self.n, self.prewarp = features, threshold, passes, prewarp
+            self.name = f"thr={threshold:g} passes={passes}" + ("" if prewarp == "none" else f" {prewarp}")
 
         def match(self, image0, image1):
             model = self.features.model
             with torch.inference_mode():
                 feats = self.features(image0, image1)
                 model.config = model.config.replace(match_threshold=self.t, fine_iterations=self.n)
-                out = model.match_features(feats)
+                out = rematch(model, self.features.batch, model.match_features(feats), self.prewarp)
             return as_result(out["keypoints0"], out["keypoints1"], out["confidence"])
 
     try:
@@ -80,16 +94,21 @@ def main(argv: list[str] | None = None) -> int:
             passes = [int(n) for n in args.iterations.split(",")]
         except ValueError:
             raise UserError("--thresholds takes numbers and --iterations integers, comma-separated") from None
-        combos = [(t, n) for t in thresholds for n in passes]
-        for t, n in combos:
-            model_config(args.variant, match_threshold=t, fine_iterations=n)  # one-line error if invalid
-        features = Features(build_model(args.variant, weights=str(path)))
-        methods = [Combination(features, t, n) for t, n in combos]
+        modes = args.prewarp.split(",")
+        if "none" not in modes:
+            raise UserError("--prewarp must include none (the reference every mode is judged against)")
+        combos = [(t, n, p) for t in thresholds for n in passes for p in modes]
+        for t, n, p in combos:  # one-line error if invalid
+            model_config(args.variant, match_threshold=t, fine_iterations=n, prewarp=p)
+        pose_pairs = args.pairs if args.pose_pairs is None else args.pose_pairs
+        # the file's own prewarp default is not applied: every row names its mode
+        features = Features(build_model(args.variant, weights=str(path), prewarp="none"))
+        methods = [Combination(features, t, n, p) for t, n, p in combos]
         benches = {
             "homography": SyntheticHomography(
                 seed=VALIDATION_SEED, data_root=train_list, max_pairs=args.pairs
             ),
-            "pose": SyntheticPose(seed=VALIDATION_SEED, max_pairs=args.pairs, cache_dir=args.cache_dir),
+            "pose": SyntheticPose(seed=VALIDATION_SEED, max_pairs=pose_pairs, cache_dir=args.cache_dir),
         }
         results = {
             k: evaluate(b, methods, EvalConfig(), progress=False)["methods"] for k, b in benches.items()
@@ -97,20 +116,42 @@ def main(argv: list[str] | None = None) -> int:
     except UserError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    rows = []
-    for (t, n), m in zip(combos, methods, strict=True):
+    rows = {}
+    for (t, n, p), m in zip(combos, methods, strict=True):
         hom, pose = results["homography"][m.name], results["pose"][m.name]
         score = (hom["auc@5px"] + pose["auc@10"]) / 2
-        rows.append((score, t, n, hom, pose))
-        print(f"{m.name:22s} homography AUC@5px {hom['auc@5px']:5.1f} correct@3px {hom['correct@3px']:6.0f} "
-              f"pose AUC@10 {pose['auc@10']:5.1f} matches {pose['num_matches']:6.0f} -> score {score:5.1f}")
-    best = max(r[0] for r in rows)
-    score, t, n, _, _ = max((r for r in rows if r[0] >= best - 0.5), key=lambda r: (r[1], -r[2]))
-    print(f"chosen: match_threshold={t:g} fine_iterations={n} (score {score:.1f}, best {best:.1f})")
+        rows[t, n, p] = (score, hom, pose)
+        print(f"{m.name:34s} homography AUC@5px {hom['auc@5px']:5.1f} AUC@10px {hom['auc@10px']:5.1f} "
+              f"correct@3px {hom['correct@3px']:6.0f} pose AUC@10 {pose['auc@10']:5.1f} "
+              f"matches {pose['num_matches']:6.0f} -> score {score:5.1f}")
+    t, n, p, score, best = choose(rows, MODES)
+    print(f"chosen: match_threshold={t:g} fine_iterations={n} prewarp={p} (score {score:.1f}, best without "
+          f"prewarp {best:.1f}; {len(benches['homography'])} homography / {len(benches['pose'])} pose pairs)")
     if args.write:
-        set_inference_defaults(path, {"match_threshold": t, "fine_iterations": n})
+        set_inference_defaults(path, {"match_threshold": t, "fine_iterations": n, "prewarp": p})
         print(f"wrote the inference defaults into {path}")
     return 0
+
+
+def choose(rows: dict, modes: tuple[str, ...]) -> tuple[float, int, str, float, float]:
+    """The rule of the module docstring. ``rows``: ``(threshold, passes, prewarp) -> (score, homography
+    metrics, pose metrics)``; returns threshold, passes, prewarp, its score and the best score without
+    prewarp."""
+    plain = {(t, n): r for (t, n, p), r in rows.items() if p == "none"}
+    best = max(r[0] for r in plain.values())
+    t, n = max((k for k, r in plain.items() if r[0] >= best - 0.5), key=lambda k: (k[0], -k[1]))
+    ref_score, ref_hom, ref_pose = plain[t, n]
+    passing = [
+        (score, p)
+        for (tt, nn, p), (score, hom, pose) in rows.items()
+        if (tt, nn) == (t, n) and p != "none" and score >= ref_score + 1.0
+        and hom["auc@10px"] >= ref_hom["auc@10px"] and pose["auc@10"] >= ref_pose["auc@10"] - 2.0
+    ]
+    if not passing:
+        return t, n, "none", ref_score, best
+    top = max(s for s, _ in passing)
+    score, p = min((r for r in passing if r[0] >= top - 0.5), key=lambda r: modes.index(r[1]))
+    return t, n, p, score, best
 
 
 if __name__ == "__main__":

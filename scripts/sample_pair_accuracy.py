@@ -1,6 +1,6 @@
 """Match the bundled sample pair and score the matches against its known homography.
 
-    python scripts/sample_pair_accuracy.py [--weights default|none|PATH] [--variant light]
+    python scripts/sample_pair_accuracy.py [--weights default|none|PATH] [--variant light] [--prewarp MODE]
 
 Prints the number of matches, how many lie within 1 / 3 / 5 px of the ground truth
 (``src/affineformer/assets/sample_H_0to1.txt``) and the mean corner error of the RANSAC homography,
@@ -34,6 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--weights", default="default")
     ap.add_argument("--variant", default="light")
+    ap.add_argument("--prewarp", default=None, help="AffineFormer's prewarp mode (default: the weights')")
     args = ap.parse_args(argv)
     from affineformer.api import Matcher
     from affineformer.methods import build_method
@@ -43,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     img0 = cv2.imread(str(p0), cv2.IMREAD_GRAYSCALE)
     h, w = img0.shape
     weights = None if args.weights == "none" else args.weights
-    res = Matcher(args.variant, weights=weights, max_size=0).match(p0, p1)
+    res = Matcher(args.variant, weights=weights, max_size=0, prewarp=args.prewarp).match(p0, p1)
     rows = {f"affineformer-{args.variant}": score(res.keypoints0, res.keypoints1, H, w, h)}
     k0, k1, _ = build_method("sift").match(img0, cv2.imread(str(p1), cv2.IMREAD_GRAYSCALE))
     rows["sift"] = score(np.asarray(k0, np.float64), np.asarray(k1, np.float64), H, w, h)

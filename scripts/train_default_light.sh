@@ -9,8 +9,9 @@
 # Stage 5: configs/synthetic-light-stage5.yaml from the stage-3 weights (fresh optimizer): the same
 #          data with new scene seeds, exporting the moving average of the weights; STAGE5_STEPS steps.
 #          (Stages 4, 6 and 7, configs/synthetic-light-stage{4,6,7}.yaml, were tried and not kept: docs/weights.md.)
-# Then scripts/calibrate_inference.py picks the file's inference defaults (coarse threshold,
-# refinement passes) on validation pairs and writes them into its metadata (a few minutes).
+# Then scripts/calibrate_inference.py picks the file's inference defaults on validation pairs and
+# writes them into its metadata: first the coarse threshold and refinement passes, then, at that
+# cell, the prewarp mode (48 rendered pose pairs; 10-15 minutes in all).
 # About 4.8 hours on the project's 2-core CPU (1.4-2.1 s/step). Needs the training photos:
 # python scripts/fetch_training_photos.py (once).
 # Writes OUT/stage{1,2,3}.safetensors, OUT/affineformer-light.safetensors and each stage's log.
@@ -35,4 +36,9 @@ affineformer train --config configs/synthetic-light-stage5.yaml --output "$OUT/s
   --export-weights "$OUT/affineformer-light.safetensors" > "$OUT/stage5.log" 2>&1
 python scripts/calibrate_inference.py --weights "$OUT/affineformer-light.safetensors" --iterations 1,2,3,4 --write \
   > "$OUT/calibration.log" 2>&1
+read -r T N < <(python -c "from affineformer.weights import read_inference_defaults as r; \
+d = r('$OUT/affineformer-light.safetensors'); print(d['match_threshold'], d['fine_iterations'])")
+python scripts/calibrate_inference.py --weights "$OUT/affineformer-light.safetensors" --pose-pairs 48 \
+  --thresholds "$T" --iterations "$N" --prewarp none,similarity,affine,homography --write \
+  >> "$OUT/calibration.log" 2>&1
 echo "wrote $OUT/affineformer-light.safetensors"

@@ -314,9 +314,14 @@ def test_match_cache_key_follows_the_weights_file(tmp_path):
 
     w = tmp_path / "w.safetensors"
     w.write_bytes(b"weights")
-    args = argparse.Namespace(variant="light", weights=str(w), max_size=None, threshold=None)
+    args = argparse.Namespace(variant="light", weights=str(w), max_size=None, threshold=None, prewarp=None)
     before = matcher_settings(args)
     os.utime(w, (1, 1))
     assert matcher_settings(args) != before
-    shipped = argparse.Namespace(variant="light", weights="default", max_size=None, threshold=None)
+    touched = matcher_settings(args)
+    args.prewarp = "similarity"  # an explicit prewarp changes what is matched
+    assert matcher_settings(args) != touched
+    shipped = argparse.Namespace(
+        variant="light", weights="default", max_size=None, threshold=None, prewarp=None
+    )
     assert "affineformer-light.safetensors" in matcher_settings(shipped)

@@ -214,6 +214,8 @@ class Matcher:
             a one-line notice when it downsizes; 0 never resizes.
         threshold: coarse matching score threshold (None: the weights' validated default, see
             docs/weights.md; 0.2 without one).
+        prewarp: two-pass matching mode of :mod:`affineformer.prewarp` ("none", "similarity",
+            "affine", "homography"; None: the weights' validated default, "none" without one).
     """
 
     def __init__(
@@ -223,6 +225,7 @@ class Matcher:
         device: str = "auto",
         max_size: int | None = None,
         threshold: float | None = None,
+        prewarp: str | None = None,
     ) -> None:
         import torch
 
@@ -234,6 +237,8 @@ class Matcher:
         self.device = resolve_device(device)
         self.max_size = max_size
         overrides = {} if threshold is None else {"match_threshold": float(threshold)}
+        if prewarp is not None:  # checked with the other model options
+            overrides["prewarp"] = prewarp
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(INIT_SEED)
             model = build_model(variant=variant, weights=weights, **overrides)

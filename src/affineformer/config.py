@@ -13,6 +13,9 @@ from dataclasses import dataclass
 
 from .errors import UserError
 
+#: Mirror of :data:`affineformer.prewarp.MODES` (that module imports OpenCV and torch; this one must not).
+PREWARP_MODES = ("none", "similarity", "affine", "homography")
+
 
 @dataclass(frozen=True)
 class ModelConfig:
@@ -52,6 +55,9 @@ class ModelConfig:
     # the target window on the refined point and regresses the remaining residual; 1 is the paper's
     # single pass. Shipped weights carry the value validated for them (docs/design.md).
     fine_iterations: int = 1
+    # decision (extension, not in the paper): two-pass matching with a global prewarp fitted to the
+    # first pass's matches, one of affineformer.prewarp.MODES; "none" is the paper's single pass.
+    prewarp: str = "none"
     # --- ablation switches (Tab. 3 and the regularization table)
     use_local_attention: bool = True
     use_selective_fusion: bool = True
@@ -71,6 +77,8 @@ class ModelConfig:
             raise UserError(f"fine_iterations must be an integer >= 1, got {out.fine_iterations!r}")
         if not 0.0 <= out.match_threshold < 1.0:
             raise UserError(f"match_threshold must lie in [0, 1), got {out.match_threshold!r}")
+        if out.prewarp not in PREWARP_MODES:
+            raise UserError(f"prewarp must be one of {', '.join(PREWARP_MODES)}, got {out.prewarp!r}")
         return out
 
     def to_dict(self) -> dict:

@@ -47,6 +47,12 @@ def apply_homography(H: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.nda
         return ph[:, :2] / ph[:, 2:3], ph[:, 2]
 
 
+def image_corners(width: int, height: int) -> np.ndarray:
+    """``(4, 2)`` centres of the corner pixels: ``(0,0), (W-1,0), (W-1,H-1), (0,H-1)``."""
+    w, h = float(width - 1), float(height - 1)
+    return np.array([[0.0, 0.0], [w, 0.0], [w, h], [0.0, h]])
+
+
 def homography_transfer_error(H: np.ndarray, k0: np.ndarray, k1: np.ndarray) -> np.ndarray:
     """``|| H k0 - k1 ||`` in pixels for matches ``(K, 2)`` -> ``(K,)`` (inf where H k0 is not finite)."""
     err = np.linalg.norm(apply_homography(H, k0)[0] - np.asarray(k1, dtype=np.float64).reshape(-1, 2), axis=1)

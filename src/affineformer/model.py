@@ -22,6 +22,7 @@ from .backbone import build_backbone
 from .config import ModelConfig, model_config
 from .matching import dual_softmax, mutual_nearest_matches, similarity_matrix
 from .position_encoding import position_encoding_map
+from .prewarp import rematch
 from .refinement import FineRefiner, cell_centers_px
 from .transformer import AttentionStack
 from .weights import default_weights_path, load_weights, read_inference_defaults
@@ -176,13 +177,16 @@ class AffineFormer(nn.Module):
                 may differ in size); optional ``mask0``, ``mask1`` ``(B, H, W)`` bool.
             return_intermediates: also return ``intermediates``: per cross block a dict with ``flow0``
                 (B, H/32', W/32', 2) in image-1 1/8-grid coordinates, ``log_sigma0``, ``affine0``
-                (B, H8/4, W8/4, 2, 3), ``fusion0`` (B, H8, W8), and the same with suffix 1 (1 -> 0).
+                (B, H8/4, W8/4, 2, 3), ``fusion0`` (B, H8, W8), and the same with suffix 1 (1 -> 0); with
+                ``config.prewarp`` set, those of the first (unwarped) pass.
         Returns:
             a new dict: ``keypoints0``, ``keypoints1`` (K, 2) float pixels (x, y) of the input images,
             ``confidence`` (K,), ``batch_indexes`` (K,) long.
         """
         feats = self.extract(batch, keep_sim=False)
         out = self.match_features(feats)
+        if self.config.prewarp != "none":  # inference extension (affineformer.prewarp), off in the paper
+            out = rematch(self, batch, out, self.config.prewarp)
         if return_intermediates:
             out["intermediates"] = feats["flows"]
         return out

@@ -34,7 +34,7 @@ ARCH_FIELDS = (
 #: Inference settings a weights file may carry as its validated defaults (metadata key "inference",
 #: written by scripts/calibrate_inference.py); :func:`affineformer.model.build_model` applies them
 #: unless the caller overrides them.
-INFERENCE_FIELDS = ("match_threshold", "fine_iterations")
+INFERENCE_FIELDS = ("match_threshold", "fine_iterations", "prewarp")
 
 
 def default_weights_path(variant: str) -> Path:

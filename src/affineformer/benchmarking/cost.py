@@ -7,8 +7,9 @@ ratios to LoFTR are meaningful on a shared machine even when absolute times drif
 peak resident-set growth of a fresh subprocess running one forward pass.
 
 A model name ending in ``-shipped`` runs the package's weights with their inference defaults (more
-coarse matches and refinement passes than the paper's single pass); its cost depends on the number of
-matches, so measure it on a real pair (``--images sample``: the bundled sample pair, resized).
+coarse matches and refinement passes than the paper's single pass, and a second, prewarped pass when
+the pair needs one); its cost depends on the pair, so measure it on a real one (``--images sample``:
+the bundled sample pair, resized).
 
 Run: ``python benchmarks/cost.py`` or ``affineformer bench cost``.
 """
@@ -38,7 +39,7 @@ BASELINES = ("loftr (kornia)", "loftr (kornia) channels-last")
 
 
 #: Suffix of a model name that runs the shipped weights with their inference defaults (coarse
-#: threshold, refinement passes) instead of random weights and the paper's single pass.
+#: threshold, refinement passes, prewarp) instead of random weights and the paper's single pass.
 SHIPPED = "-shipped"
 
 #: Input pairs of :func:`make_batch`.

@@ -9,8 +9,8 @@ Wraps affineformer.benchmarking.cost (also runnable as 'python benchmarks/cost.p
 counts, multiply-adds (torch's FLOP counter / 2) at each --flops-sizes, median CPU latency and peak
 memory at --latency-size, for both AffineFormer variants and kornia's LoFTR architecture (random
 weights: weights do not change the cost of one pass). A model name ending in -shipped runs the
-package's weights with their inference defaults (coarse threshold, refinement passes), whose cost
-depends on the number of matches: measure it with --images sample (a real pair), not on noise.
+package's weights with their inference defaults (coarse threshold, refinement passes, prewarp), whose
+cost depends on the pair: measure it with --images sample (a real pair), not on noise.
 
 Examples:
   affineformer bench cost

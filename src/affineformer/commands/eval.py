@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from ..config import PREWARP_MODES
+
 POSE_EPILOG = """\
 Every method goes through the same pairs, resizing and estimator; the table shows pose AUC@5/10/20
 (percent), epipolar precision at 5e-4 and 1e-4 (percent), mean matches, failed pairs and seconds per
@@ -57,6 +59,12 @@ def _add_common(p: argparse.ArgumentParser, benchmarks: tuple[str, ...]) -> None
         "--weights",
         default="default",
         help="AffineFormer weights: 'default' (shipped), 'none' (random), or a checkpoint path",
+    )
+    p.add_argument(
+        "--prewarp",
+        choices=PREWARP_MODES,
+        help="AffineFormer two-pass mode (default: the weights' validated value; "
+        "'none' = the paper's single pass)",
     )
     p.add_argument("--loftr-weights", default=None, help="kornia LoFTR checkpoint (enables method 'loftr')")
     p.add_argument("--max-keypoints", type=int, default=None, help="keypoint budget of the sparse methods")
@@ -145,6 +153,7 @@ def run(args: argparse.Namespace) -> int:
     options = {
         "variant": args.variant,
         "weights": weights,
+        "prewarp": args.prewarp,
         "loftr_weights": args.loftr_weights,
         "max_keypoints": args.max_keypoints,
         "device": args.device,
@@ -156,6 +165,7 @@ def run(args: argparse.Namespace) -> int:
         "methods": names,
         "variant": args.variant,
         "weights": args.weights,
+        "prewarp": args.prewarp,
         "max_keypoints": args.max_keypoints,
         "device": args.device,
     }

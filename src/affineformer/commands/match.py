@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from ..config import PREWARP_MODES
+
 EPILOG = """\
 examples:
   affineformer match a.jpg b.jpg --output matches.npz
@@ -66,6 +68,12 @@ def add_matcher_arguments(p: argparse.ArgumentParser) -> None:
         type=float,
         help="coarse match score threshold (default: the weights' validated value, 0.2 without one)",
     )
+    p.add_argument(
+        "--prewarp",
+        choices=PREWARP_MODES,
+        help="two-pass matching: warp one image by this transform fitted to a first pass, match again "
+        "(default: the weights' validated value, none without one; docs/design.md)",
+    )
 
 
 def weights_arg(value: str) -> str | None:
@@ -87,6 +95,7 @@ def build_matcher(args: argparse.Namespace):
             device=args.device,
             max_size=args.max_size,
             threshold=args.threshold,
+            prewarp=args.prewarp,
         )
     for w in caught:
         print(f"warning: {str(w.message).splitlines()[0]}", file=sys.stderr)

@@ -138,7 +138,13 @@ def matcher_settings(args: argparse.Namespace) -> str:
         except OSError:
             pass  # the Matcher reports the missing file (or warns that none is shipped)
     return json.dumps(
-        {"variant": args.variant, "weights": weights, "max_size": args.max_size, "threshold": args.threshold},
+        {
+            "variant": args.variant,
+            "weights": weights,
+            "max_size": args.max_size,
+            "threshold": args.threshold,
+            "prewarp": args.prewarp,
+        },
         sort_keys=True,
     )
 

@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 
 from ..errors import UserError
-from ..geometry import apply_homography
+from ..geometry import apply_homography, image_corners
 
 POSE_THRESHOLDS = (5.0, 10.0, 20.0)
 HOMOGRAPHY_THRESHOLDS = (1.0, 3.0, 5.0, 10.0)
@@ -267,12 +267,6 @@ def epipolar_precision(
 
 
 # ----------------------------------------------------------------------------- homography
-
-
-def image_corners(width: int, height: int) -> np.ndarray:
-    """``(4, 2)`` centres of the corner pixels: ``(0,0), (W-1,0), (W-1,H-1), (0,H-1)``."""
-    w, h = float(width - 1), float(height - 1)
-    return np.array([[0.0, 0.0], [w, 0.0], [w, h], [0.0, h]])
 
 
 def corner_error(H_est: np.ndarray | None, H_gt: np.ndarray, width: int, height: int) -> float:

@@ -3,7 +3,8 @@
 ``build_method(name, **options)`` returns an object with ``name`` and
 ``match(image0, image1) -> (kpts0 (K, 2), kpts1 (K, 2), scores (K,))`` in pixels of the given
 grayscale images. Names: see :data:`METHOD_NAMES`. Options (all optional): ``variant``,
-``weights`` (affineformer), ``loftr_weights`` (loftr, required), ``max_keypoints``, ``device``.
+``weights`` and ``prewarp`` (affineformer), ``loftr_weights`` (loftr, required), ``max_keypoints``,
+``device``.
 """
 
 from __future__ import annotations
@@ -48,7 +49,9 @@ def build_method(name: str, **options: Any) -> Method:
     if key == "affineformer":
         from .affineformer import AffineFormerMatcher
 
-        return AffineFormerMatcher(options.get("variant", "light"), options.get("weights", "default"), device)
+        return AffineFormerMatcher(
+            options.get("variant", "light"), options.get("weights", "default"), device, options.get("prewarp")
+        )
     if key == "xfeat":
         from .learned import XFeatMatcher
 

@@ -10,7 +10,8 @@ from .base import MatchResult, as_result, to_tensor
 
 class AffineFormerMatcher:
     """AffineFormer (``variant`` "light" or "full"; ``weights`` "default", None for random
-    initialisation, or a checkpoint path) on one image pair at the given resolution.
+    initialisation, or a checkpoint path; ``prewarp`` a mode of :mod:`affineformer.prewarp`, None for
+    the weights' default) on one image pair at the given resolution.
 
     The model pads each image bottom-right to a multiple of 32 itself; its keypoints are in pixels
     of the given images.
@@ -19,7 +20,11 @@ class AffineFormerMatcher:
     name = "affineformer"
 
     def __init__(
-        self, variant: str = "light", weights: str | None = "default", device: str | None = None
+        self,
+        variant: str = "light",
+        weights: str | None = "default",
+        device: str | None = None,
+        prewarp: str | None = None,
     ) -> None:
         import torch
 
@@ -28,7 +33,8 @@ class AffineFormerMatcher:
         except ImportError as exc:
             raise UserError(f"the AffineFormer model cannot be imported: {exc}") from exc
         self.device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
-        self.model = build_model(variant, weights=weights).eval().to(self.device)
+        overrides = {} if prewarp is None else {"prewarp": prewarp}
+        self.model = build_model(variant, weights=weights, **overrides).eval().to(self.device)
         self.variant, self.weights = variant, weights
 
     def match(self, image0: np.ndarray, image1: np.ndarray) -> MatchResult:

@@ -1,0 +1,192 @@
+"""Two-pass matching with a global prewarp (inference extension, not in the paper).
+
+A matcher trained on a bounded range of rotation and scale is not invariant to either. When two views
+differ by a large rotation, zoom or tilt, the first pass still finds enough matches to estimate a
+global transform ``T`` (image 0 -> image 1 pixels) with OpenCV RANSAC. One image is warped by it so
+that the pair becomes nearly aligned, the pair is matched again, and the second pass's keypoints are
+mapped back through ``T`` into the original images. The geometry of the output is therefore exact:
+only what the network sees changes.
+
+Decisions (fixed before any measurement, see docs/design.md "Prewarp"):
+
+- The image whose warp *enlarges* it is the one warped (``|det J| >= 1`` at image 0's centre: image 0
+  is warped into image 1's frame, otherwise image 1 into image 0's), so the warp never shrinks an
+  image and needs no anti-aliasing; the other image stays as it is.
+- The second pass runs only when the transform deforms the image by more than one coarse cell
+  (:data:`GATE_PX`): the mean displacement of image 0's corners after removing the translation at its
+  centre. Translation alone changes nothing for a translation-equivariant matcher.
+- The first pass is kept when it has fewer than :data:`MIN_MATCHES` matches, the fit fails or is
+  degenerate (a linear part outside :data:`MAX_SCALE`), or the second pass returns fewer matches.
+
+Coordinates follow docs/conventions.md (pixel centres at integers), which is what
+``kornia.geometry.transform.warp_perspective`` assumes with ``align_corners=True``.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import torch
+
+from .geometry import apply_homography, image_corners
+
+#: Prewarp modes: the transform fitted to the first pass's matches ("none": single pass, the paper).
+MODES = ("none", "similarity", "affine", "homography")
+#: Fewest first-pass matches from which a transform is fitted.
+MIN_MATCHES = 30
+#: RANSAC inlier threshold of the fit, pixels (half a coarse cell).
+FIT_THRESHOLD_PX = 4.0
+#: Second pass only when the transform moves image 0's corners by more than this, after removing
+#: the translation at the centre (pixels: one coarse cell).
+GATE_PX = 8.0
+#: A transform whose linear part scales by more than this (or its inverse) is treated as a failed fit.
+MAX_SCALE = 8.0
+
+
+def fit_transform(kpts0: np.ndarray, kpts1: np.ndarray, mode: str) -> np.ndarray | None:
+    """``(3, 3)`` float64 transform with ``kpts1 ~ T kpts0`` fitted by OpenCV RANSAC, or None.
+
+    Args:
+        kpts0, kpts1: ``(K, 2)`` matched pixels. mode: "similarity" (rotation, uniform scale,
+            translation: ``estimateAffinePartial2D``), "affine" (``estimateAffine2D``) or
+            "homography" (``findHomography``).
+    """
+    if mode not in MODES[1:]:
+        raise ValueError(f"unknown prewarp mode {mode!r}; choose one of {', '.join(MODES[1:])}")
+    k0 = np.asarray(kpts0, dtype=np.float64).reshape(-1, 2)
+    k1 = np.asarray(kpts1, dtype=np.float64).reshape(-1, 2)
+    if len(k0) < MIN_MATCHES:
+        return None
+    try:
+        if mode == "homography":
+            T, _ = cv2.findHomography(
+                k0, k1, method=cv2.RANSAC, ransacReprojThreshold=FIT_THRESHOLD_PX, confidence=0.999,
+                maxIters=2000,
+            )
+        else:
+            fit = cv2.estimateAffinePartial2D if mode == "similarity" else cv2.estimateAffine2D
+            A, _ = fit(
+                k0, k1, method=cv2.RANSAC, ransacReprojThreshold=FIT_THRESHOLD_PX, confidence=0.999,
+                maxIters=2000,
+            )
+            T = None if A is None else np.vstack([A, [0.0, 0.0, 1.0]])
+    except cv2.error:
+        return None
+    if T is None or not np.all(np.isfinite(T)):
+        return None
+    return np.asarray(T, dtype=np.float64)
+
+
+def jacobian(T: np.ndarray, point: np.ndarray) -> np.ndarray:
+    """``(2, 2)`` derivative of ``x -> T x`` (projective) at the pixel ``point`` ``(2,)``."""
+    x, y = float(point[0]), float(point[1])
+    u, v, w = T @ np.array([x, y, 1.0])
+    return (T[:2, :2] * w - np.outer([u, v], T[2, :2])) / (w * w)
+
+
+def deformation_px(T: np.ndarray, width: int, height: int) -> float:
+    """Mean distance by which ``T`` moves the four corner pixels of a ``width`` x ``height`` image
+    beyond the translation it applies at the image centre (0 for a pure translation)."""
+    c = image_corners(width, height)
+    centre = np.array([[(width - 1) / 2.0, (height - 1) / 2.0]])
+    shift = apply_homography(T, centre)[0] - centre
+    return float(np.mean(np.linalg.norm(apply_homography(T, c)[0] - c - shift, axis=1)))
+
+
+def usable(T: np.ndarray | None, width: int, height: int) -> bool:
+    """Whether ``T`` is a proper (orientation-keeping, finite, bounded-scale) map of image 0 whose
+    deformation exceeds :data:`GATE_PX`."""
+    if T is None:
+        return False
+    centre = np.array([(width - 1) / 2.0, (height - 1) / 2.0])
+    if np.any(apply_homography(T, np.vstack([centre, image_corners(width, height)]))[1] <= 0):
+        return False  # the line at infinity crosses the image
+    J = jacobian(T, centre)
+    s = np.linalg.svd(J, compute_uv=False)
+    if np.linalg.det(J) <= 0 or s[0] > MAX_SCALE or s[1] < 1.0 / MAX_SCALE:
+        return False
+    return deformation_px(T, width, height) > GATE_PX
+
+
+def warp(image: torch.Tensor, valid: torch.Tensor, T: np.ndarray, size: tuple[int, int]):
+    """Warp ``image`` ``(1, 1, H, W)`` and its ``valid`` mask ``(1, H, W)`` by ``T`` (source pixels ->
+    destination pixels) into a ``size`` = ``(h, w)`` frame: ``(1, 1, h, w)`` image, ``(1, h, w)`` bool
+    mask (True where every bilinear tap was a valid source pixel)."""
+    from kornia.geometry.transform import warp_perspective
+
+    M = torch.as_tensor(T, dtype=torch.float32, device=image.device)[None]
+    out = warp_perspective(image.float(), M, size, mode="bilinear", align_corners=True)
+    mask = warp_perspective(valid[:, None].float(), M, size, mode="bilinear", align_corners=True)
+    return out.to(image.dtype), mask[:, 0] > 0.999
+
+
+_KEYS = ("keypoints0", "keypoints1", "confidence", "batch_indexes")
+
+
+def rematch(model, batch: dict, first: dict, mode: str) -> dict:
+    """Second pass of :class:`~affineformer.model.AffineFormer` ``forward`` with prewarp ``mode``.
+
+    Args:
+        model: the matcher (its ``extract`` / ``match_features`` run once more per warped pair).
+        batch: the forward's input (``image0``/``image1`` ``(B, 1, H, W)``, optional masks).
+        first: the first pass's output (``keypoints0/1`` (K, 2), ``confidence``, ``batch_indexes``).
+    Returns:
+        the same keys, each pair's matches replaced by its second pass where one ran (batch order).
+    """
+    if mode == "none":
+        return first
+    out: dict[str, list[torch.Tensor]] = {k: [] for k in _KEYS}
+    b_ids = first["batch_indexes"]
+    for b in range(batch["image0"].shape[0]):
+        sel = b_ids == b
+        pair = {k: v[sel] for k, v in first.items() if k in out}
+        second = _rematch_pair(model, batch, b, pair, mode)
+        for k in out:
+            out[k].append(second[k] if second is not None else pair[k])
+    return {k: torch.cat(v) for k, v in out.items()}
+
+
+def _mask(batch: dict, side: int, b: int) -> torch.Tensor:
+    img = batch[f"image{side}"]
+    m = batch.get(f"mask{side}")
+    if m is None:
+        return torch.ones(1, *img.shape[-2:], dtype=torch.bool, device=img.device)
+    return m[b : b + 1].to(torch.bool)
+
+
+def _rematch_pair(model, batch: dict, b: int, pair: dict, mode: str) -> dict | None:
+    k0 = pair["keypoints0"].double().cpu().numpy()
+    k1 = pair["keypoints1"].double().cpu().numpy()
+    img0, img1 = batch["image0"][b : b + 1], batch["image1"][b : b + 1]
+    (h0, w0), (h1, w1) = img0.shape[-2:], img1.shape[-2:]
+    T = fit_transform(k0, k1, mode)
+    if not usable(T, w0, h0):
+        return None
+    centre0 = np.array([(w0 - 1) / 2.0, (h0 - 1) / 2.0])
+    if abs(np.linalg.det(jacobian(T, centre0))) >= 1.0:  # image 0 is enlarged: warp it into frame 1
+        warped, valid = warp(img0, _mask(batch, 0, b), T, (h1, w1))
+        sub = {"image0": warped, "image1": img1, "mask0": valid, "mask1": _mask(batch, 1, b)}
+        back0, back1 = np.linalg.inv(T), None
+    else:  # image 1 is enlarged by T^-1: warp it into frame 0
+        warped, valid = warp(img1, _mask(batch, 1, b), np.linalg.inv(T), (h0, w0))
+        sub = {"image0": img0, "image1": warped, "mask0": _mask(batch, 0, b), "mask1": valid}
+        back0, back1 = None, T
+    res = model.match_features(model.extract(sub, keep_sim=False))
+    if len(res["keypoints0"]) < len(k0):
+        return None
+    dev, dt = pair["keypoints0"].device, pair["keypoints0"].dtype
+
+    def back(kp: torch.Tensor, M: np.ndarray | None) -> torch.Tensor:
+        if M is None:
+            return kp.to(dt)
+        return torch.from_numpy(apply_homography(M, kp.double().cpu().numpy())[0]).to(dev, dt)
+
+    kp0, kp1 = back(res["keypoints0"], back0), back(res["keypoints1"], back1)
+    kp0 = torch.stack([kp0[:, 0].clamp(0, w0 - 1), kp0[:, 1].clamp(0, h0 - 1)], -1)
+    kp1 = torch.stack([kp1[:, 0].clamp(0, w1 - 1), kp1[:, 1].clamp(0, h1 - 1)], -1)
+    return {
+        "keypoints0": kp0,
+        "keypoints1": kp1,
+        "confidence": res["confidence"],
+        "batch_indexes": torch.full_like(res["batch_indexes"], b),
+    }

@@ -1,0 +1,203 @@
+"""Two-pass matching with a global prewarp (affineformer.prewarp): the fits recover known transforms,
+the gate and the degeneracy checks, the warp's pixel geometry, and matches mapped back to a pair whose
+homography is known."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from affineformer import prewarp
+from affineformer.config import PREWARP_MODES, model_config
+from affineformer.errors import UserError
+from affineformer.geometry import apply_homography, homography_transfer_error
+
+ASSETS = Path(__file__).resolve().parents[1] / "src" / "affineformer" / "assets"
+
+
+def similarity(angle_deg: float, scale: float, tx: float, ty: float) -> np.ndarray:
+    a = np.deg2rad(angle_deg)
+    c, s = scale * np.cos(a), scale * np.sin(a)
+    return np.array([[c, -s, tx], [s, c, ty], [0.0, 0.0, 1.0]])
+
+
+def correspondences(T: np.ndarray, n: int = 200, outliers: int = 40, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    k0 = rng.uniform([0, 0], [640, 480], size=(n, 2))
+    k1 = apply_homography(T, k0)[0]
+    k1[:outliers] = rng.uniform([0, 0], [640, 480], size=(outliers, 2))  # 20 % gross outliers
+    return k0, k1
+
+
+def test_mirror_of_the_modes_matches_the_module():
+    assert PREWARP_MODES == prewarp.MODES
+
+
+@pytest.mark.parametrize(
+    ("mode", "T"),
+    [
+        ("similarity", similarity(35.0, 1.7, 40.0, -25.0)),
+        ("affine", np.array([[1.3, 0.2, 12.0], [-0.1, 0.8, 30.0], [0.0, 0.0, 1.0]])),
+        ("homography", np.array([[0.9, 0.1, 20.0], [-0.05, 1.1, 5.0], [2e-4, -1e-4, 1.0]])),
+    ],
+)
+def test_fit_recovers_a_known_transform_despite_outliers(mode, T):
+    k0, k1 = correspondences(T)
+    est = prewarp.fit_transform(k0, k1, mode)
+    assert est is not None
+    np.testing.assert_allclose(est / est[2, 2], T, rtol=1e-6, atol=1e-6)
+
+
+def test_fit_needs_enough_matches_and_a_known_mode():
+    k0, k1 = correspondences(similarity(10, 1.2, 0, 0), n=prewarp.MIN_MATCHES - 1, outliers=0)
+    assert prewarp.fit_transform(k0, k1, "similarity") is None
+    with pytest.raises(ValueError, match="unknown prewarp mode"):
+        prewarp.fit_transform(k0, k1, "none")
+
+
+def test_jacobian_matches_finite_differences():
+    T = np.array([[0.9, 0.1, 20.0], [-0.05, 1.1, 5.0], [8e-4, -5e-4, 1.0]])
+    p, eps = np.array([200.0, 150.0]), 1e-4
+    num = np.stack(
+        [(apply_homography(T, p + d)[0][0] - apply_homography(T, p - d)[0][0]) / (2 * eps)
+         for d in (np.array([eps, 0.0]), np.array([0.0, eps]))],
+        axis=1,
+    )
+    np.testing.assert_allclose(prewarp.jacobian(T, p), num, rtol=1e-6)
+
+
+def test_deformation_ignores_translation_and_measures_zoom():
+    assert prewarp.deformation_px(similarity(0, 1.0, 55.0, -12.0), 640, 480) == pytest.approx(0.0, abs=1e-9)
+    half_diagonal = np.hypot(639, 479) / 2
+    zoomed = prewarp.deformation_px(similarity(0, 1.5, 3.0, 4.0), 640, 480)
+    assert zoomed == pytest.approx(0.5 * half_diagonal)
+
+
+def test_usable_gates_small_and_rejects_degenerate_transforms():
+    assert not prewarp.usable(None, 640, 480)
+    assert not prewarp.usable(similarity(0.5, 1.0, 30, 0), 640, 480)  # about 2 px at the corners
+    assert prewarp.usable(similarity(30, 1.0, 0, 0), 640, 480)
+    assert not prewarp.usable(np.diag([-1.0, 1.0, 1.0]), 640, 480)  # a mirror
+    assert not prewarp.usable(similarity(0, 10.0, 0, 0), 640, 480)  # beyond MAX_SCALE
+    # the line at infinity (w = 0) runs through the image
+    assert not prewarp.usable(np.array([[1.0, 0, 0], [0, 1.0, 0], [-1 / 320, 0, 1.0]]), 640, 480)
+
+
+def test_warp_moves_a_dot_to_its_mapped_pixel_and_masks_the_outside():
+    image = torch.zeros(1, 1, 64, 96)
+    image[0, 0, 20, 30] = 1.0  # pixel (x=30, y=20)
+    T = similarity(90.0, 2.0, 70.0, 0.0)  # x' = 70 - 2y, y' = 2x
+    out, valid = prewarp.warp(image, torch.ones(1, 64, 96, dtype=torch.bool), T, (128, 96))
+    y, x = np.unravel_index(int(out[0, 0].argmax()), (128, 96))
+    assert (x, y) == (30, 60) and float(out[0, 0, y, x]) == pytest.approx(1.0, abs=1e-4)
+    src = apply_homography(np.linalg.inv(T), np.array([[5.0, 100.0], [80.0, 100.0]]))[0]
+    assert 0 <= src[0, 0] <= 95 and 0 <= src[0, 1] <= 63 and bool(valid[0, 100, 5])
+    assert not (0 <= src[1, 1] <= 63) and not bool(valid[0, 100, 80])
+
+
+def test_config_checks_the_mode():
+    assert model_config("light", prewarp="homography").prewarp == "homography"
+    with pytest.raises(UserError, match="prewarp must be one of"):
+        model_config("light", prewarp="projective")
+
+
+@pytest.fixture(scope="module")
+def rotated_pair():
+    """sample0.jpg (a held-out photo; a test, not a measurement) and its view rotated by 40 degrees and
+    zoomed x1.6 about the centre: far outside the rotation the matcher was trained on."""
+    img = cv2.imread(str(ASSETS / "sample0.jpg"), cv2.IMREAD_GRAYSCALE)[::2, ::2]  # 320 x 240
+    h, w = img.shape
+    c = np.array([[1, 0, (w - 1) / 2], [0, 1, (h - 1) / 2], [0, 0, 1.0]])
+    H = c @ similarity(40.0, 1.6, 0, 0) @ np.linalg.inv(c)
+    warped = cv2.warpPerspective(img, H, (w, h), flags=cv2.INTER_LINEAR)
+    return img.astype(np.float32) / 255, warped.astype(np.float32) / 255, H
+
+
+@pytest.mark.parametrize("reverse", [False, True])
+def test_rematch_maps_second_pass_matches_back_into_the_original_images(rotated_pair, reverse):
+    """Both branches (image 0 or image 1 warped); the shipped weights (the test checks the geometry of
+    mapping back: a wrong direction would put the matches tens of pixels off)."""
+    from affineformer.model import build_model
+
+    a, b, H = rotated_pair
+    if reverse:
+        a, b, H = b, a, np.linalg.inv(H)
+    batch = {"image0": torch.from_numpy(a)[None, None], "image1": torch.from_numpy(b)[None, None]}
+    model = build_model("light", prewarp="none")
+    two = build_model("light", prewarp="similarity")
+    with torch.inference_mode():
+        first, second = model(batch), two(batch)
+    err1 = homography_transfer_error(H, first["keypoints0"].numpy(), first["keypoints1"].numpy())
+    err2 = homography_transfer_error(H, second["keypoints0"].numpy(), second["keypoints1"].numpy())
+    assert len(err2) > len(err1) and np.mean(err2 < 3) > 0.8
+    assert np.mean(err2 < 3) * len(err2) > np.mean(err1 < 3) * len(err1)
+    # batching: the same pair twice gives that pair's matches once per batch index
+    both = {k: torch.cat([v, v]) for k, v in batch.items()}
+    with torch.inference_mode():
+        out = two(both)
+    for k in (0, 1):
+        sel = out["batch_indexes"] == k
+        torch.testing.assert_close(out["keypoints1"][sel], second["keypoints1"])
+
+
+def test_rematch_keeps_the_first_pass_when_nothing_needs_warping(rotated_pair):
+    from affineformer.model import build_model
+
+    a, _, _ = rotated_pair
+    batch = {"image0": torch.from_numpy(a)[None, None], "image1": torch.from_numpy(a.copy())[None, None]}
+    with torch.inference_mode():
+        first = build_model("light", prewarp="none")(batch)
+        second = build_model("light", prewarp="homography")(batch)
+    for k in first:
+        torch.testing.assert_close(first[k], second[k])
+
+
+def test_matcher_prewarp_on_padded_images_and_its_errors(rotated_pair):
+    """Through the API, whose batches are padded to a multiple of 32 with validity masks (240 -> 256
+    rows): the warped image's mask must keep the padding out of the second pass."""
+    from affineformer.api import Matcher
+
+    a, b, H = rotated_pair
+    res = Matcher("light", device="cpu", max_size=0, prewarp="similarity").match(a, b)
+    err = homography_transfer_error(H, res.keypoints0, res.keypoints1)
+    assert len(err) > 200 and np.mean(err < 3) > 0.8
+    assert res.keypoints1[:, 1].max() <= 239
+    with pytest.raises(UserError, match="prewarp must be one of"):
+        Matcher("light", weights=None, device="cpu", prewarp="perspective")
+
+
+def _calibration_script():
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "calibrate_inference.py"
+    spec = importlib.util.spec_from_file_location("calibrate_inference", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_calibration_rule_for_the_threshold_and_the_prewarp():
+    """``choose``: the threshold / passes among the rows without prewarp, then a prewarp mode only if it
+    beats "none" by a point without losing homography AUC@10px or more than 2 points of pose AUC@10."""
+    choose = _calibration_script().choose
+
+    def row(hom5, hom10, pose10):
+        return ((hom5 + pose10) / 2, {"auc@5px": hom5, "auc@10px": hom10}, {"auc@10": pose10})
+
+    rows = {
+        (0.01, 4, "none"): row(78.0, 85.0, 50.0),  # 64.0
+        (0.1, 4, "none"): row(78.0, 85.0, 49.2),  # 63.6: within 0.5 of the best, higher threshold wins
+        (0.1, 4, "similarity"): row(90.0, 96.0, 48.0),  # 69.0, pose 1.2 lower: passes
+        (0.1, 4, "affine"): row(92.0, 84.0, 50.0),  # 71.0 but loses homography AUC@10px: rejected
+        (0.1, 4, "homography"): row(90.6, 96.0, 48.0),  # 69.3: within 0.5 of similarity, simpler wins
+        (0.01, 4, "homography"): row(99.0, 99.0, 60.0),  # not at the chosen cell: ignored
+    }
+    assert choose(rows, prewarp.MODES) == (0.1, 4, "similarity", 69.0, 64.0)
+    rows[0.1, 4, "similarity"] = row(90.0, 96.0, 47.0)  # now 2.2 points of pose lost: rejected
+    assert choose(rows, prewarp.MODES)[2] == "homography"
+    rows[0.1, 4, "homography"] = row(79.0, 96.0, 49.2)  # +0.5 only: not enough
+    assert choose(rows, prewarp.MODES)[2:] == ("none", 63.6, 64.0)
