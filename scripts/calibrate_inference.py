@@ -61,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
         (``evaluate`` hands every method the same image arrays of a pair in turn)."""
 
         def __init__(self, model):
-            self.model, self.key, self.feats = model, None, None
+            self.model, self.key, self.feats, self.batch = model, None, None, None
 
         def __call__(self, image0, image1):
             if self.key != (id(image0), id(image1)):

@@ -193,3 +193,14 @@ def test_reconstruct_shards_resume_and_database(tmp_path, capsys):
     # a full run now finds every pair cached and matches nothing
     assert main(common) in (0, 1)
     assert "matched 0 pair(s), 3 already cached" in capsys.readouterr().out
+
+
+def test_prewarp_option(tmp_path, images, capsys):
+    """``--prewarp`` reaches the matcher (a mode runs, an unknown one is refused by the parser)."""
+    a, b = images
+    out = tmp_path / "m.npz"
+    assert run_match(a, b, out, "--prewarp", "homography") == 0 and out.is_file()
+    with pytest.raises(SystemExit) as exc:
+        run_match(a, b, tmp_path / "n.npz", "--prewarp", "projective")
+    assert exc.value.code == 2 and "invalid choice: 'projective'" in capsys.readouterr().err
+    assert not (tmp_path / "n.npz").exists()

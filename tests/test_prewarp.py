@@ -99,6 +99,16 @@ def test_warp_moves_a_dot_to_its_mapped_pixel_and_masks_the_outside():
     assert not (0 <= src[1, 1] <= 63) and not bool(valid[0, 100, 80])
 
 
+def test_warp_masks_what_lies_beyond_the_horizon():
+    """The destination columns x >= 50 come from beyond the horizon of this projective map (their
+    source has w <= 0): masked, and no non-finite value reaches the image."""
+    T = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1 / 50, 0.0, 1.0]])  # inverse: w = 1 - x / 50
+    out, valid = prewarp.warp(torch.rand(1, 1, 64, 96), torch.ones(1, 64, 96, dtype=torch.bool), T, (64, 96))
+    assert bool(torch.isfinite(out).all())
+    assert not bool(valid[0, :, 50:].any()) and bool(valid[0, :30, :20].all())
+    assert float(out[0, 0, :, 50:].abs().max()) == 0.0
+
+
 def test_config_checks_the_mode():
     assert model_config("light", prewarp="homography").prewarp == "homography"
     with pytest.raises(UserError, match="prewarp must be one of"):

@@ -110,14 +110,25 @@ def usable(T: np.ndarray | None, width: int, height: int) -> bool:
 
 def warp(image: torch.Tensor, valid: torch.Tensor, T: np.ndarray, size: tuple[int, int]):
     """Warp ``image`` ``(1, 1, H, W)`` and its ``valid`` mask ``(1, H, W)`` by ``T`` (source pixels ->
-    destination pixels) into a ``size`` = ``(h, w)`` frame: ``(1, 1, h, w)`` image, ``(1, h, w)`` bool
-    mask (True where every bilinear tap was a valid source pixel)."""
+    destination pixels) into a ``size`` = ``(h, w)`` frame: ``(1, 1, h, w)`` image (zero where invalid),
+    ``(1, h, w)`` bool mask (True where every bilinear tap was a valid source pixel in front of the
+    horizon)."""
     from kornia.geometry.transform import warp_perspective
 
     M = torch.as_tensor(T, dtype=torch.float32, device=image.device)[None]
     out = warp_perspective(image.float(), M, size, mode="bilinear", align_corners=True)
-    mask = warp_perspective(valid[:, None].float(), M, size, mode="bilinear", align_corners=True)
-    return out.to(image.dtype), mask[:, 0] > 0.999
+    mask = warp_perspective(valid[:, None].float(), M, size, mode="bilinear", align_corners=True)[:, 0]
+    # destination pixels whose source lies beyond the horizon (homogeneous w <= 0, where a projective
+    # map folds over) or at infinity are invalid, whatever the resampling made of them
+    h, w = size
+    ys, xs = torch.meshgrid(
+        torch.arange(h, dtype=torch.float64), torch.arange(w, dtype=torch.float64), indexing="ij"
+    )
+    back = np.linalg.inv(T)[2]
+    ahead = (back[0] * xs + back[1] * ys + back[2] > 1e-9).to(image.device)
+    keep = ahead[None] & torch.isfinite(mask) & (torch.nan_to_num(mask) > 0.999)
+    out = torch.nan_to_num(out) * keep[:, None]
+    return out.to(image.dtype), keep
 
 
 _KEYS = ("keypoints0", "keypoints1", "confidence", "batch_indexes")
