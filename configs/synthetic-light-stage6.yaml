@@ -5,7 +5,7 @@
 # are rare: |angle| > 40 (20 %) with a zoom beyond x1.8 either way (15 %) is about 3 % of the main
 # source's draws, fewer after its overlap check.
 #   affineformer train --config configs/synthetic-light-stage6.yaml --output runs/stage6 \
-#     --init-weights src/affineformer/weights/affineformer-light.safetensors --max-minutes N
+#     --init-weights runs/stage5.safetensors --max-minutes N   (the stage-5 export)
 # Tried on 2026-12-14 (3329 steps in 100 minutes) and not kept: a tie with stage 5 on the validation
 # pairs, worse on the homography benchmarks measured afterwards (docs/weights.md, "Stage 6").
 base: synthetic-light-stage5.yaml   # everything not restated here (lists are restated whole)

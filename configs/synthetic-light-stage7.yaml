@@ -5,7 +5,7 @@
 # pairs but lost precision elsewhere (docs/weights.md, "Stage 6"); a fine-tuning run from good weights
 # should move them less.
 #   affineformer train --config configs/synthetic-light-stage7.yaml --output runs/stage7 \
-#     --init-weights src/affineformer/weights/affineformer-light.safetensors --max-minutes N
+#     --init-weights runs/stage5.safetensors --max-minutes N   (the stage-5 export)
 # Run on 2026-12-15 (4188 steps in 105 minutes). Not kept at first: its best score without prewarp
 # (67.9) missed the margin fixed before the run. Judged again with the prewarp under a rule fixed
 # beforehand (0.01 / four passes / homography prewarp: 75.9 against the stage-5 file's 73.8), it is

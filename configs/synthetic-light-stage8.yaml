@@ -3,7 +3,7 @@
 # (model.fine_iterations: the fine loss is taken on the output of the last pass, gradients flow through
 # all four), continued from the shipped stage-5 file with a fresh optimizer:
 #   affineformer train --config configs/synthetic-light-stage8.yaml --output runs/stage8 \
-#     --init-weights src/affineformer/weights/affineformer-light.safetensors --max-minutes N
+#     --init-weights runs/stage5.safetensors --max-minutes N   (the stage-5 export)
 # Tried on 2026-12-15 (1716 steps in 75 minutes, sharing the CPU) and not kept: 71.8 on the validation
 # pairs with its own calibration (0.05 / four passes / homography prewarp) against 74.8 needed
 # (docs/weights.md, "Stage 8").
