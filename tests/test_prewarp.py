@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from affineformer import prewarp
-from affineformer.config import PREWARP_MODES, model_config
+from affineformer.config import model_config
 from affineformer.errors import UserError
 from affineformer.geometry import apply_homography, homography_transfer_error
 
@@ -31,10 +31,6 @@ def correspondences(T: np.ndarray, n: int = 200, outliers: int = 40, seed: int =
     k1 = apply_homography(T, k0)[0]
     k1[:outliers] = rng.uniform([0, 0], [640, 480], size=(outliers, 2))  # 20 % gross outliers
     return k0, k1
-
-
-def test_mirror_of_the_modes_matches_the_module():
-    assert PREWARP_MODES == prewarp.MODES
 
 
 @pytest.mark.parametrize(

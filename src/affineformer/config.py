@@ -13,7 +13,8 @@ from dataclasses import dataclass
 
 from .errors import UserError
 
-#: Mirror of :data:`affineformer.prewarp.MODES` (that module imports OpenCV and torch; this one must not).
+#: Prewarp modes of :mod:`affineformer.prewarp` (defined here, where the CLI can import them without
+#: OpenCV or torch): the transform fitted to the first pass's matches; "none" is the paper's single pass.
 PREWARP_MODES = ("none", "similarity", "affine", "homography")
 
 
@@ -56,7 +57,7 @@ class ModelConfig:
     # single pass. Shipped weights carry the value validated for them (docs/design.md).
     fine_iterations: int = 1
     # decision (extension, not in the paper): two-pass matching with a global prewarp fitted to the
-    # first pass's matches, one of affineformer.prewarp.MODES; "none" is the paper's single pass.
+    # first pass's matches, one of PREWARP_MODES; "none" is the paper's single pass.
     prewarp: str = "none"
     # --- ablation switches (Tab. 3 and the regularization table)
     use_local_attention: bool = True

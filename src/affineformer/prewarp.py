@@ -28,10 +28,9 @@ import cv2
 import numpy as np
 import torch
 
+from .config import PREWARP_MODES as MODES
 from .geometry import apply_homography, image_corners
 
-#: Prewarp modes: the transform fitted to the first pass's matches ("none": single pass, the paper).
-MODES = ("none", "similarity", "affine", "homography")
 #: Fewest first-pass matches from which a transform is fitted.
 MIN_MATCHES = 30
 #: RANSAC inlier threshold of the fit, pixels (half a coarse cell).
