@@ -33,3 +33,11 @@ def test_grid_pixel_round_trip_and_cell_centre():
     g = torch.tensor([[0.0, 0.0], [3.0, 1.5]])
     np.testing.assert_allclose(grid_to_pixel(g, 8)[0].numpy(), [3.5, 3.5])  # centre of an 8x8 cell
     torch.testing.assert_close(pixel_to_grid(grid_to_pixel(g, 8), 8), g)
+
+
+def test_clamp_to_image_keeps_points_on_pixel_centres():
+    from affineformer.geometry import clamp_to_image
+
+    pts = torch.tensor([[-3.0, 5.5], [130.0, -0.2], [64.25, 100.0]])
+    expected = torch.tensor([[0.0, 5.5], [127.0, 0.0], [64.25, 95.0]])
+    torch.testing.assert_close(clamp_to_image(pts, 96, 128), expected)

@@ -35,6 +35,12 @@ def normalize_for_grid_sample(g: torch.Tensor, h: int, w: int) -> torch.Tensor:
     return (g + 0.5) * scale - 1.0
 
 
+def clamp_to_image(pts: torch.Tensor, height: int, width: int) -> torch.Tensor:
+    """``(K, 2)`` pixels clamped to the pixel centres of a ``height`` x ``width`` image,
+    ``[0, width - 1] x [0, height - 1]``."""
+    return torch.stack([pts[:, 0].clamp(0, width - 1), pts[:, 1].clamp(0, height - 1)], -1)
+
+
 def apply_homography(H: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Map ``(N, 2)`` pixels by a ``(3, 3)`` homography (float64 NumPy).
 

@@ -20,6 +20,7 @@ import torch.nn.functional as F
 
 from .backbone import build_backbone
 from .config import ModelConfig, model_config
+from .geometry import clamp_to_image
 from .matching import dual_softmax, mutual_nearest_matches, similarity_matrix
 from .position_encoding import position_encoding_map
 from .prewarp import rematch
@@ -196,13 +197,9 @@ class AffineFormer(nn.Module):
         threshold and refinement passes; the keys of :meth:`forward` without ``intermediates``."""
         mt = self.coarse_matches(feats)
         ref = self.refine(feats, mt["b_ids"], mt["i_ids"], mt["j_ids"])
-        h1, w1 = feats["image_hw1"]
-        kp1 = torch.stack(
-            [ref["keypoints1"][:, 0].clamp(0, w1 - 1), ref["keypoints1"][:, 1].clamp(0, h1 - 1)], -1
-        )
         return {
             "keypoints0": ref["keypoints0"],
-            "keypoints1": kp1,
+            "keypoints1": clamp_to_image(ref["keypoints1"], *feats["image_hw1"]),
             "confidence": mt["scores"],
             "batch_indexes": mt["b_ids"],
         }

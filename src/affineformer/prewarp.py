@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from .config import PREWARP_MODES as MODES
-from .geometry import apply_homography, image_corners
+from .geometry import apply_homography, clamp_to_image, image_corners
 
 #: Fewest first-pass matches from which a transform is fitted.
 MIN_MATCHES = 30
@@ -191,12 +191,9 @@ def _rematch_pair(model, batch: dict, b: int, pair: dict, mode: str) -> dict | N
             return kp.to(dt)
         return torch.from_numpy(apply_homography(M, kp.double().cpu().numpy())[0]).to(dev, dt)
 
-    kp0, kp1 = back(res["keypoints0"], back0), back(res["keypoints1"], back1)
-    kp0 = torch.stack([kp0[:, 0].clamp(0, w0 - 1), kp0[:, 1].clamp(0, h0 - 1)], -1)
-    kp1 = torch.stack([kp1[:, 0].clamp(0, w1 - 1), kp1[:, 1].clamp(0, h1 - 1)], -1)
     return {
-        "keypoints0": kp0,
-        "keypoints1": kp1,
+        "keypoints0": clamp_to_image(back(res["keypoints0"], back0), h0, w0),
+        "keypoints1": clamp_to_image(back(res["keypoints1"], back1), h1, w1),
         "confidence": res["confidence"],
         "batch_indexes": torch.full_like(res["batch_indexes"], b),
     }
