@@ -6,8 +6,9 @@ validation pairs.
 Validation data, never the benchmarks' pairs or the held-out photos: photo homographies of the
 *training* photos (``$AFFINEFORMER_PHOTOS/train-permissive.txt``) and rendered synthetic scenes, both
 from scene stream 777 (the synthetic benchmarks use 150001 / 150002). Every combination of
-``--thresholds`` x ``--iterations`` x ``--prewarp`` runs through ``affineformer.evaluation`` (OpenCV
-RANSAC); the score is the mean of the two bar metrics of docs/weights.md, homography AUC@5px and pose
+``--thresholds`` x ``--iterations`` runs through ``affineformer.evaluation`` (OpenCV RANSAC), then
+each ``--prewarp`` mode at the chosen threshold and pass count (the only cell where a mode is judged);
+the score is the mean of the two bar metrics of docs/weights.md, homography AUC@5px and pose
 AUC@10.
 
 - Threshold and passes: among the rows without prewarp ("none"), within 0.5 points of the best, the
@@ -97,33 +98,42 @@ def main(argv: list[str] | None = None) -> int:
         modes = args.prewarp.split(",")
         if "none" not in modes:
             raise UserError("--prewarp must include none (the reference every mode is judged against)")
-        combos = [(t, n, p) for t in thresholds for n in passes for p in modes]
-        for t, n, p in combos:  # one-line error if invalid
-            model_config(args.variant, match_threshold=t, fine_iterations=n, prewarp=p)
+        for t in thresholds:  # one-line error if invalid
+            for n in passes:
+                for p in modes:
+                    model_config(args.variant, match_threshold=t, fine_iterations=n, prewarp=p)
         pose_pairs = args.pairs if args.pose_pairs is None else args.pose_pairs
         # the file's own prewarp default is not applied: every row names its mode
         features = Features(build_model(args.variant, weights=str(path), prewarp="none"))
-        methods = [Combination(features, t, n, p) for t, n, p in combos]
         benches = {
             "homography": SyntheticHomography(
                 seed=VALIDATION_SEED, data_root=train_list, max_pairs=args.pairs
             ),
             "pose": SyntheticPose(seed=VALIDATION_SEED, max_pairs=pose_pairs, cache_dir=args.cache_dir),
         }
-        results = {
-            k: evaluate(b, methods, EvalConfig(), progress=False)["methods"] for k, b in benches.items()
-        }
+        rows: dict = {}
+
+        def run(combos: list[tuple[float, int, str]]) -> None:
+            methods = [Combination(features, t, n, p) for t, n, p in combos]
+            results = {
+                k: evaluate(b, methods, EvalConfig(), progress=False)["methods"] for k, b in benches.items()
+            }
+            for c, m in zip(combos, methods, strict=True):
+                hom, pose = results["homography"][m.name], results["pose"][m.name]
+                score = (hom["auc@5px"] + pose["auc@10"]) / 2
+                rows[c] = (score, hom, pose)
+                print(f"{m.name:34s} homography AUC@5px {hom['auc@5px']:5.1f} "
+                      f"AUC@10px {hom['auc@10px']:5.1f} correct@3px {hom['correct@3px']:6.0f} "
+                      f"pose AUC@10 {pose['auc@10']:5.1f} matches {pose['num_matches']:6.0f} "
+                      f"-> score {score:5.1f}", flush=True)
+
+        # the prewarp modes are only judged at the cell chosen without prewarp: run them there only
+        run([(t, n, "none") for t in thresholds for n in passes])
+        t, n = choose_cell(rows)
+        run([(t, n, p) for p in modes if p != "none"])
     except UserError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    rows = {}
-    for (t, n, p), m in zip(combos, methods, strict=True):
-        hom, pose = results["homography"][m.name], results["pose"][m.name]
-        score = (hom["auc@5px"] + pose["auc@10"]) / 2
-        rows[t, n, p] = (score, hom, pose)
-        print(f"{m.name:34s} homography AUC@5px {hom['auc@5px']:5.1f} AUC@10px {hom['auc@10px']:5.1f} "
-              f"correct@3px {hom['correct@3px']:6.0f} pose AUC@10 {pose['auc@10']:5.1f} "
-              f"matches {pose['num_matches']:6.0f} -> score {score:5.1f}")
     t, n, p, score, best = choose(rows, MODES)
     print(f"chosen: match_threshold={t:g} fine_iterations={n} prewarp={p} (score {score:.1f}, best without "
           f"prewarp {best:.1f}; {len(benches['homography'])} homography / {len(benches['pose'])} pose pairs)")
@@ -133,14 +143,21 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def choose_cell(rows: dict) -> tuple[float, int]:
+    """Threshold and passes among the rows without prewarp: within 0.5 points of the best score, the
+    highest threshold, then the fewest passes (``rows`` as in :func:`choose`)."""
+    plain = {(t, n): r[0] for (t, n, p), r in rows.items() if p == "none"}
+    best = max(plain.values())
+    return max((k for k, v in plain.items() if v >= best - 0.5), key=lambda k: (k[0], -k[1]))
+
+
 def choose(rows: dict, modes: tuple[str, ...]) -> tuple[float, int, str, float, float]:
     """The rule of the module docstring. ``rows``: ``(threshold, passes, prewarp) -> (score, homography
     metrics, pose metrics)``; returns threshold, passes, prewarp, its score and the best score without
     prewarp."""
-    plain = {(t, n): r for (t, n, p), r in rows.items() if p == "none"}
-    best = max(r[0] for r in plain.values())
-    t, n = max((k for k, r in plain.items() if r[0] >= best - 0.5), key=lambda k: (k[0], -k[1]))
-    ref_score, ref_hom, ref_pose = plain[t, n]
+    t, n = choose_cell(rows)
+    best = max(r[0] for (_, _, p), r in rows.items() if p == "none")
+    ref_score, ref_hom, ref_pose = rows[t, n, "none"]
     passing = [
         (score, p)
         for (tt, nn, p), (score, hom, pose) in rows.items()

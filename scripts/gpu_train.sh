@@ -5,8 +5,8 @@
 # Writes OUT/affineformer-light.safetensors, OUT/train.log, OUT/metrics.csv, OUT/throughput.txt.
 # Test it on the CPU first: scripts/gpu_train.sh /tmp/gpu-test 0.5 configs/synthetic-light.yaml
 # Before shipping the export, give it its inference defaults (on the CPU machine, which has the photos):
-#   python scripts/calibrate_inference.py --weights OUT/affineformer-light.safetensors --iterations 1,2,3,4 --write
-#   (then the prewarp step at the chosen cell, as at the end of scripts/train_default_light.sh)
+#   python scripts/calibrate_inference.py --weights OUT/affineformer-light.safetensors --pose-pairs 48 \
+#     --iterations 1,2,3,4 --prewarp none,similarity,affine,homography --write
 set -euo pipefail
 OUT=${1:?usage: gpu_train.sh OUT [MINUTES] [CONFIG]}
 MINUTES=${2:-9}

@@ -12,8 +12,8 @@
 #          two tail sources (strong zoom in / out), half the learning rate; STAGE7_STEPS steps.
 #          (Stages 4, 6 and 8, configs/synthetic-light-stage{4,6,8}.yaml, were tried and not kept: docs/weights.md.)
 # Then scripts/calibrate_inference.py picks the file's inference defaults on validation pairs and
-# writes them into its metadata: first the coarse threshold and refinement passes, then, at that
-# cell, the prewarp mode (48 rendered pose pairs; 10-15 minutes in all).
+# writes them into its metadata: the coarse threshold and refinement passes, then, at that cell, the
+# prewarp mode (24 photo homographies and 48 rendered pose pairs, as for the shipped file; 10-15 min).
 # About 6.5 hours on the project's 2-core CPU (1.4-2.1 s/step). Needs the training photos:
 # python scripts/fetch_training_photos.py (once).
 # Writes OUT/stage{1,2,3,5}.safetensors, OUT/affineformer-light.safetensors and each stage's log.
@@ -40,11 +40,6 @@ affineformer train --config configs/synthetic-light-stage5.yaml --output "$OUT/s
 affineformer train --config configs/synthetic-light-stage7.yaml --output "$OUT/stage7" \
   --init-weights "$OUT/stage5.safetensors" --max-steps "$STAGE7_STEPS" \
   --export-weights "$OUT/affineformer-light.safetensors" > "$OUT/stage7.log" 2>&1
-python scripts/calibrate_inference.py --weights "$OUT/affineformer-light.safetensors" --iterations 1,2,3,4 --write \
-  > "$OUT/calibration.log" 2>&1
-read -r T N < <(python -c "from affineformer.weights import read_inference_defaults as r; \
-d = r('$OUT/affineformer-light.safetensors'); print(d['match_threshold'], d['fine_iterations'])")
 python scripts/calibrate_inference.py --weights "$OUT/affineformer-light.safetensors" --pose-pairs 48 \
-  --thresholds "$T" --iterations "$N" --prewarp none,similarity,affine,homography --write \
-  >> "$OUT/calibration.log" 2>&1
+  --iterations 1,2,3,4 --prewarp none,similarity,affine,homography --write > "$OUT/calibration.log" 2>&1
 echo "wrote $OUT/affineformer-light.safetensors"
