@@ -433,7 +433,7 @@ def test_cost_benchmark_runs_the_shipped_defaults_on_the_sample_pair(capsys):
 
     args = cli.build_parser().parse_args(["bench", "cost", "--images", "sample"])
     assert bench.cost_argv(args) == ["--images", "sample"]
-    # the import-free mirror of the CLI offers exactly the input kinds make_batch knows
+    # the import-free CLI offers exactly the input kinds make_batch knows
     assert dict(bench._COST_OPTIONS)["--images"]["choices"] == cost.IMAGES
     batch = cost.make_batch(96, 128, images="sample")
     assert batch["image0"].shape == (1, 1, 96, 128) and 0.0 <= float(batch["image1"].min())

@@ -25,6 +25,7 @@ import time
 
 import torch
 
+from affineformer.benchmarking import COST_IMAGES
 from affineformer.errors import UserError
 
 PAPER = {  # Tab. "cost" of the paper (parameters in M, G multiply-adds at 1152x1152)
@@ -42,8 +43,8 @@ BASELINES = ("loftr (kornia)", "loftr (kornia) channels-last")
 #: threshold, refinement passes, prewarp) instead of random weights and the paper's single pass.
 SHIPPED = "-shipped"
 
-#: Input pairs of :func:`make_batch`.
-IMAGES = ("noise", "sample")
+#: Input pairs of :func:`make_batch` (defined with the package, where the CLI reads them import-free).
+IMAGES = COST_IMAGES
 
 
 def make_model(name: str) -> torch.nn.Module:

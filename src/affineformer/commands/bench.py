@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from ..benchmarking import COST_IMAGES
+
 EPILOG = """\
 Wraps affineformer.benchmarking.cost (also runnable as 'python benchmarks/cost.py'): parameter
 counts, multiply-adds (torch's FLOP counter / 2) at each --flops-sizes, median CPU latency and peak
@@ -30,7 +32,7 @@ _COST_OPTIONS = (
     ("--threads", {"type": int, "help": "torch CPU threads"}),
     ("--no-memory", {"action": "store_true", "help": "skip the peak-memory subprocesses"}),
     ("--json", {"help": "also write the rows to this JSON file"}),
-    ("--images", {"choices": ("noise", "sample"), "help": "input: noise (default) or the sample pair"}),
+    ("--images", {"choices": COST_IMAGES, "help": "input: noise (default) or the sample pair"}),
 )
 
 
