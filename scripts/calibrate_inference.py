@@ -16,7 +16,7 @@ AUC@10.
 - Prewarp: at that threshold and pass count, a mode replaces "none" only if its score is at least 1
   point higher, its homography AUC@10px is not lower and its pose AUC@10 is at most 2 points lower
   (the pose half over a few dozen rendered pairs is noisy). Among such modes the highest score wins;
-  within 0.5 points, the earlier (simpler) one of affineformer.prewarp.MODES.
+  within 0.5 points, the earlier (simpler) one of affineformer.inference.PREWARP_MODES.
 
 ``--write`` stores the choice in the file's metadata (key "inference"), which ``build_model`` then
 applies by default.
@@ -40,7 +40,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--pose-pairs", type=int, default=None, help="rendered pose pairs (default: --pairs)")
     ap.add_argument("--thresholds", default="0.01,0.02,0.05,0.1,0.2")
     ap.add_argument("--iterations", default="1,2,3")
-    ap.add_argument("--prewarp", default="none", help="comma-separated modes of affineformer.prewarp.MODES")
+    ap.add_argument("--prewarp", default="none",
+                    help="comma-separated modes of affineformer.inference.PREWARP_MODES")
     ap.add_argument("--cache-dir", default=str(Path("~/.cache/affineformer/validation").expanduser()),
                     help="where rendered validation scenes are kept between runs")
     ap.add_argument("--write", action="store_true", help="store the choice in the weights file")
@@ -48,14 +49,14 @@ def main(argv: list[str] | None = None) -> int:
 
     import torch
 
-    from affineformer.config import model_config
     from affineformer.errors import UserError
     from affineformer.evaluation.benchmarks import SyntheticHomography, SyntheticPose
     from affineformer.evaluation.runner import EvalConfig, evaluate
+    from affineformer.inference import PREWARP_MODES as MODES
+    from affineformer.inference.prewarp import rematch
     from affineformer.methods.base import as_result, to_tensor
-    from affineformer.model import build_model
-    from affineformer.prewarp import MODES, rematch
-    from affineformer.weights import default_weights_path, set_inference_defaults
+    from affineformer.model import model_config
+    from affineformer.weights import build_model, default_weights_path, set_inference_defaults
 
     class Features:
         """The network's features of the pair being evaluated, computed once for all combinations
@@ -81,7 +82,9 @@ def main(argv: list[str] | None = None) -> int:
             with torch.inference_mode():
                 feats = self.features(image0, image1)
                 model.config = model.config.replace(match_threshold=self.t, fine_iterations=self.n)
-                out = rematch(model, self.features.batch, model.match_features(feats), self.prewarp)
+                first = model.match_features(feats)
+                batch = self.features.batch
+                out = rematch(model, batch["image0"], batch["image1"], first, self.prewarp) or first
             return as_result(out["keypoints0"], out["keypoints1"], out["confidence"])
 
     try:
@@ -98,13 +101,16 @@ def main(argv: list[str] | None = None) -> int:
         modes = args.prewarp.split(",")
         if "none" not in modes:
             raise UserError("--prewarp must include none (the reference every mode is judged against)")
+        unknown = sorted(set(modes) - set(MODES))
+        if unknown:
+            raise UserError(f"unknown --prewarp mode(s) {', '.join(unknown)}; choose from {', '.join(MODES)}")
         for t in thresholds:  # one-line error if invalid
             for n in passes:
-                for p in modes:
-                    model_config(args.variant, match_threshold=t, fine_iterations=n, prewarp=p)
+                model_config(args.variant, match_threshold=t, fine_iterations=n)
         pose_pairs = args.pairs if args.pose_pairs is None else args.pose_pairs
-        # the file's own prewarp default is not applied: every row names its mode
-        features = Features(build_model(args.variant, weights=str(path), prewarp="none"))
+        # the network alone: the file's prewarp default (a matcher-layer setting) is not applied, every
+        # row names its mode
+        features = Features(build_model(args.variant, weights=str(path)))
         benches = {
             "homography": SyntheticHomography(
                 seed=VALIDATION_SEED, data_root=train_list, max_pairs=args.pairs

@@ -30,10 +30,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threshold", type=float, default=None, help="coarse match threshold")
     ap.add_argument("--passes", type=int, default=None, help="refinement passes (fine_iterations)")
     args = ap.parse_args(argv)
+    from affineformer import build_model
     from affineformer.evaluation.benchmarks import SyntheticHomography
     from affineformer.geometry import apply_homography
     from affineformer.methods.base import to_tensor
-    from affineformer.model import build_model
 
     overrides = {k: v for k, v in (("match_threshold", args.threshold), ("fine_iterations", args.passes))
                  if v is not None}

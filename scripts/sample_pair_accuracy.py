@@ -20,12 +20,13 @@ ASSETS = Path(__file__).resolve().parents[1] / "src" / "affineformer" / "assets"
 
 
 def score(k0: np.ndarray, k1: np.ndarray, H: np.ndarray, w: int, h: int) -> dict:
-    from affineformer.evaluation.metrics import corner_error, estimate_homography
+    from affineformer import ransac
+    from affineformer.evaluation.metrics import corner_error
     from affineformer.geometry import homography_transfer_error
 
     err = homography_transfer_error(H, k0, k1)
-    H_est = estimate_homography(k0, k1, "opencv", 3.0, 0.99999)
-    out = {"matches": len(k0), "corner_error_px": corner_error(H_est, H, w, h)}
+    fit = ransac.fit(k0, k1, "homography", 3.0, 0.99999)
+    out = {"matches": len(k0), "corner_error_px": corner_error(None if fit is None else fit.matrix, H, w, h)}
     out.update({f"ok@{t}px": int(np.sum(err < t)) for t in (1, 3, 5)})
     return out
 
@@ -36,7 +37,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--variant", default="light")
     ap.add_argument("--prewarp", default=None, help="AffineFormer's prewarp mode (default: the weights')")
     args = ap.parse_args(argv)
-    from affineformer.api import Matcher
+    from affineformer import Matcher
     from affineformer.methods import build_method
 
     H = np.loadtxt(ASSETS / "sample_H_0to1.txt")

@@ -4,7 +4,8 @@ import math
 
 import torch
 
-from affineformer.affine_field import (
+from affineformer.geometry import grid_coordinates
+from affineformer.model.affine_field import (
     apply_affine,
     compose_affine,
     decompose_affine,
@@ -13,7 +14,6 @@ from affineformer.affine_field import (
     select_most_certain,
     window_view,
 )
-from affineformer.geometry import grid_coordinates
 
 
 def _known_field(h=8, w=12, l=4, seed=0):

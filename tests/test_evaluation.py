@@ -21,7 +21,6 @@ from affineformer.evaluation.benchmarks import (
     subsample,
 )
 from affineformer.evaluation.runner import EvalConfig, MethodRecord, evaluate, evaluate_pair, save_results
-from affineformer.geometry import apply_homography
 from affineformer.methods import build_method
 
 
@@ -94,22 +93,6 @@ def _two_view_points(n: int, seed: int = 0):
     return p0[:, :2] / p0[:, 2:], p1[:, :2] / p1[:, 2:], K0, K1, T
 
 
-@pytest.mark.parametrize(("estimator", "max_error"), [("opencv", 2.0), ("poselib", 0.5)])
-def test_essential_matrix_recovers_pose_with_outliers(estimator, max_error):
-    # OpenCV keeps the best minimal-sample model (no refinement): ~1 degree at 0.1 px noise here;
-    # PoseLib's LO-RANSAC refines on the inliers and is an order of magnitude closer.
-    if estimator == "poselib" and not metrics.poselib_available():
-        pytest.skip("poselib not installed")
-    k0, k1, K0, K1, T = _two_view_points(300)
-    rng = np.random.default_rng(1)
-    k0, k1 = k0 + rng.normal(0, 0.1, k0.shape), k1 + rng.normal(0, 0.1, k1.shape)
-    k1[:60] = rng.uniform([0, 0], [640, 480], (60, 2))  # 20 % outliers
-    est = metrics.estimate_pose(k0, k1, K0, K1, estimator)
-    assert est is not None
-    assert metrics.pose_error(T, est.R, est.t) < max_error
-    assert est.inliers[60:].mean() > 0.9 and est.inliers[:60].mean() < 0.2
-
-
 def test_epipolar_precision_counts_correct_matches():
     k0, k1, K0, K1, T = _two_view_points(100, seed=3)
     k1_bad = k1.copy()
@@ -123,15 +106,7 @@ def test_epipolar_precision_counts_correct_matches():
 def test_degenerate_input_is_a_failed_pair_not_a_crash():
     K = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
     T = pose(np.eye(3), [1.0, 0, 0])
-    k0, k1, *_ = _two_view_points(4)
-    assert metrics.estimate_pose(k0, k1, K, K) is None  # < 5 matches
-    same = np.tile([[100.0, 120.0]], (40, 1))
-    assert metrics.estimate_pose(same, same + 3.0, K, K) is None  # all points identical
-    line = np.stack([np.linspace(0, 600, 50), np.linspace(10, 400, 50)], 1)
-    est = metrics.estimate_pose(line, line + [5.0, 0.0], K, K)  # collinear: failure or some estimate
-    assert est is None or np.isfinite(metrics.pose_error(T, est.R, est.t))
-    assert metrics.estimate_homography(same[:3], same[:3]) is None
-    assert metrics.estimate_homography(same, same) is None
+    # (degenerate fits: tests/test_ransac.py)
     assert metrics.corner_error(None, np.eye(3), 640, 480) == np.inf
     # Through the runner: a blank image gives ORB no keypoints -> failed pair, precision 0.
     blank = np.full((240, 320), 0.5, np.float32)
@@ -377,19 +352,6 @@ def test_cli_eval_pose_synthetic_with_cache(tmp_path, capsys):
     assert errors[0] == errors[1]
 
 
-def test_poselib_homography_estimator():
-    if not metrics.poselib_available():
-        pytest.skip("poselib not installed")
-    rng = np.random.default_rng(0)
-    H_gt = np.array([[1.1, 0.05, 20.0], [-0.04, 0.95, -8.0], [2e-4, -1e-4, 1.0]])
-    p0 = rng.uniform([0, 0], [640, 480], (200, 2))
-    p1 = apply_homography(H_gt, p0)[0] + rng.normal(0, 0.3, (200, 2))
-    p1[:40] = rng.uniform([0, 0], [640, 480], (40, 2))
-    for estimator in ("opencv", "poselib"):
-        H = metrics.estimate_homography(p0, p1, estimator)
-        assert metrics.corner_error(H, H_gt, 640, 480) < 1.0
-
-
 def test_bench_cost_arguments_are_forwarded():
     from affineformer.commands import bench
 
@@ -440,8 +402,9 @@ def test_cost_benchmark_runs_the_shipped_defaults_on_the_sample_pair(capsys):
     assert float(batch["image0"].std()) > 0.05  # real content, not a constant image
     model = cost.make_model("affineformer-light-shipped")
     shipped = weights.read_inference_defaults(weights.default_weights_path("light"))
-    assert model.config.fine_iterations == shipped["fine_iterations"]
-    assert model.config.match_threshold == shipped["match_threshold"]
+    assert model.network.config.fine_iterations == shipped["fine_iterations"]
+    assert model.network.config.match_threshold == shipped["match_threshold"]
+    assert model.matcher.prewarp == shipped["prewarp"]  # the matcher layer's strategy is measured too
     assert cost.make_model("affineformer-light").config.fine_iterations == 1  # the paper's single pass
     assert cost.main(["--models", "affineformer-tiny", "--no-memory"]) == 2
     assert "unknown model 'affineformer-tiny'" in capsys.readouterr().err

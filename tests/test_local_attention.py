@@ -5,9 +5,9 @@ import math
 import torch
 import torch.nn.functional as F
 
-from affineformer.fusion import SelectiveFusion, fusion_weights
 from affineformer.geometry import grid_coordinates
-from affineformer.local_attention import (
+from affineformer.model.fusion import SelectiveFusion, fusion_weights
+from affineformer.model.local_attention import (
     DeformableLocalAttention,
     border_windows,
     sample_target_patches,

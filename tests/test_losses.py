@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from affineformer.errors import UserError
-from affineformer.losses import (
+from affineformer.training.losses import (
     LossConfig,
     fine_loss,
     flow_loss,

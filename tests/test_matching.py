@@ -2,7 +2,7 @@
 
 import torch
 
-from affineformer.matching import dual_softmax, erode_mask, mutual_nearest_matches, similarity_matrix
+from affineformer.model.matching import dual_softmax, erode_mask, mutual_nearest_matches, similarity_matrix
 
 
 def test_planted_permutation_is_recovered():

@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
+from affineformer import ransac
 from affineformer.errors import UserError
 from affineformer.evaluation import metrics
 from affineformer.methods import METHOD_NAMES, build_method
@@ -52,8 +53,8 @@ def _check(result, img_shape) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def _corner_error(method: Method, pair) -> tuple[float, int]:
     img0, img1 = pair
     k0, k1, _ = _check(method.match(img0, img1), img0.shape)
-    H_est = metrics.estimate_homography(k0, k1, threshold_px=2.0)
-    return metrics.corner_error(H_est, H_GT, W, H), len(k0)
+    fit = ransac.fit(k0, k1, "homography", 2.0, 0.99999)
+    return metrics.corner_error(None if fit is None else fit.matrix, H_GT, W, H), len(k0)
 
 
 @pytest.mark.parametrize(("name", "max_error", "min_matches"), [("sift", 0.5, 100), ("sift-mnn", 0.5, 100),

@@ -7,9 +7,9 @@ import pytest
 import torch
 
 import affineformer
-from affineformer.config import model_config
+from affineformer import build_model
 from affineformer.errors import UserError
-from affineformer.model import AffineFormer, build_model, coarse_mask, pad_image
+from affineformer.model import AffineFormer, coarse_mask, model_config, pad_image
 from affineformer.weights import save_weights
 
 

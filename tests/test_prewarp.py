@@ -1,6 +1,6 @@
-"""Two-pass matching with a global prewarp (affineformer.prewarp): the fits recover known transforms,
-the gate and the degeneracy checks, the warp's pixel geometry, and matches mapped back to a pair whose
-homography is known."""
+"""Two-pass matching with a global prewarp (affineformer.inference.prewarp): the fits recover known
+transforms, the gate and the degeneracy checks, the warp's pixel geometry, and matches mapped back to a
+pair whose homography is known."""
 
 from __future__ import annotations
 
@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 import torch
 
-from affineformer import prewarp
-from affineformer.config import model_config
 from affineformer.errors import UserError
 from affineformer.geometry import apply_homography, homography_transfer_error
+from affineformer.inference import prewarp
+from affineformer.model import model_config
 
 ASSETS = Path(__file__).resolve().parents[1] / "src" / "affineformer" / "assets"
 
@@ -105,10 +105,10 @@ def test_warp_masks_what_lies_beyond_the_horizon():
     assert float(out[0, 0, :, 50:].abs().max()) == 0.0
 
 
-def test_config_checks_the_mode():
-    assert model_config("light", prewarp="homography").prewarp == "homography"
-    with pytest.raises(UserError, match="prewarp must be one of"):
-        model_config("light", prewarp="projective")
+def test_the_network_has_no_prewarp():
+    """The prewarp is a strategy of the matcher layer: the network's config does not know it."""
+    with pytest.raises(UserError, match="unknown model option"):
+        model_config("light", prewarp="homography")
 
 
 @pytest.fixture(scope="module")
@@ -127,45 +127,61 @@ def rotated_pair():
 def test_rematch_maps_second_pass_matches_back_into_the_original_images(rotated_pair, reverse):
     """Both branches (image 0 or image 1 warped); the shipped weights (the test checks the geometry of
     mapping back: a wrong direction would put the matches tens of pixels off)."""
-    from affineformer.model import build_model
+    from affineformer import Matcher
 
     a, b, H = rotated_pair
     if reverse:
         a, b, H = b, a, np.linalg.inv(H)
-    batch = {"image0": torch.from_numpy(a)[None, None], "image1": torch.from_numpy(b)[None, None]}
-    model = build_model("light", prewarp="none")
-    two = build_model("light", prewarp="similarity")
-    with torch.inference_mode():
-        first, second = model(batch), two(batch)
-    err1 = homography_transfer_error(H, first["keypoints0"].numpy(), first["keypoints1"].numpy())
-    err2 = homography_transfer_error(H, second["keypoints0"].numpy(), second["keypoints1"].numpy())
+    first = Matcher("light", device="cpu", max_size=0, prewarp="none").match(a, b)
+    two = Matcher("light", device="cpu", max_size=0, prewarp="similarity")
+    second = two.match(a, b)
+    err1 = homography_transfer_error(H, first.keypoints0, first.keypoints1)
+    err2 = homography_transfer_error(H, second.keypoints0, second.keypoints1)
     assert len(err2) > len(err1) and np.mean(err2 < 3) > 0.8
     assert np.mean(err2 < 3) * len(err2) > np.mean(err1 < 3) * len(err1)
-    # batching: the same pair twice gives that pair's matches once per batch index
-    both = {k: torch.cat([v, v]) for k, v in batch.items()}
-    with torch.inference_mode():
-        out = two(both)
-    for k in (0, 1):
-        sel = out["batch_indexes"] == k
-        torch.testing.assert_close(out["keypoints1"][sel], second["keypoints1"])
+    # batching: the same pair twice in one batch gives that pair's matches twice
+    for res in two.match_batch([(a, b), (a.copy(), b.copy())], batch_size=2):
+        np.testing.assert_array_equal(res.keypoints1, second.keypoints1)
 
 
 def test_rematch_keeps_the_first_pass_when_nothing_needs_warping(rotated_pair):
-    from affineformer.model import build_model
+    from affineformer import Matcher
 
     a, _, _ = rotated_pair
-    batch = {"image0": torch.from_numpy(a)[None, None], "image1": torch.from_numpy(a.copy())[None, None]}
+    first = Matcher("light", device="cpu", max_size=0, prewarp="none").match(a, a.copy())
+    second = Matcher("light", device="cpu", max_size=0, prewarp="homography").match(a, a.copy())
+    assert len(first) > 100
+    for k, v in first.arrays().items():
+        np.testing.assert_array_equal(v, second.arrays()[k])
+
+
+def test_rematch_runs_the_network_once_more_on_the_warped_pair(rotated_pair):
+    """``rematch`` over the bare network: one extra call, on a warped image with its validity mask,
+    and keypoints mapped back into the given images."""
+    from affineformer import build_model
+
+    a, b, H = rotated_pair
+    network = build_model("light")
+    calls = []
+
+    def counted(batch):
+        calls.append({k: v.shape for k, v in batch.items()})
+        return network(batch)
+
+    t0, t1 = torch.from_numpy(a)[None, None], torch.from_numpy(b)[None, None]
     with torch.inference_mode():
-        first = build_model("light", prewarp="none")(batch)
-        second = build_model("light", prewarp="homography")(batch)
-    for k in first:
-        torch.testing.assert_close(first[k], second[k])
+        first = network({"image0": t0, "image1": t1})
+        second = prewarp.rematch(counted, t0, t1, first, "similarity")
+    assert second is not None and len(calls) == 1 and set(calls[0]) == {"image0", "image1", "mask0", "mask1"}
+    err = homography_transfer_error(H, second["keypoints0"].numpy(), second["keypoints1"].numpy())
+    assert np.mean(err < 3) > 0.8
+    assert prewarp.rematch(counted, t0, t1, first, "none") is None and len(calls) == 1
 
 
 def test_matcher_prewarp_on_padded_images_and_its_errors(rotated_pair):
-    """Through the API, whose batches are padded to a multiple of 32 with validity masks (240 -> 256
-    rows): the warped image's mask must keep the padding out of the second pass."""
-    from affineformer.api import Matcher
+    """Through the Matcher, whose batches are padded to a multiple of 32 with validity masks (240 -> 256
+    rows): the second pass runs on the pair at its own size, so the padding stays out of it."""
+    from affineformer import Matcher
 
     a, b, H = rotated_pair
     res = Matcher("light", device="cpu", max_size=0, prewarp="similarity").match(a, b)

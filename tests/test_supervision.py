@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from affineformer.supervision import (
+from affineformer.training.supervision import (
     coarse_ground_truth,
     fine_ground_truth,
     flow_ground_truth,

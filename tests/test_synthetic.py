@@ -290,7 +290,7 @@ def test_depth_ground_truth_aligns_image_content_to_a_quarter_pixel():
     """The depth/pose warp of the rendered pairs agrees with their pixels: image 1 sampled at the warped
     points matches image 0 best with no shift, and a quarter-pixel shift either way is measurably
     worse (the fine supervision's sub-pixel targets depend on it)."""
-    from affineformer.supervision import warp_points
+    from affineformer.training.supervision import warp_points
 
     ds = build_dataset("synthetic", size=(192, 160), seed=5, length=2, difficulty=0.3, photometric=False,
                        supersample=4)

@@ -230,7 +230,7 @@ def _csv_rows(output: Path) -> list[dict]:
 
 
 def test_resume_restores_step_optimizer_and_schedule_then_exports(tmp_path):
-    from affineformer.model import build_model
+    from affineformer import build_model
 
     images = _write_images(tmp_path / "img")
     cfg = TrainConfig.from_dict(_tiny_config(images, samples_per_epoch=2, max_steps=3))

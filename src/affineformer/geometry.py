@@ -1,4 +1,4 @@
-"""Small pure geometry helpers shared by the model, supervision and evaluation.
+"""Small pure geometry helpers shared by the model, the matcher layer, supervision and evaluation.
 
 Pixel convention (docs/conventions.md): the centre of pixel (0, 0) is (0, 0); cell ``c`` of a grid
 with stride ``s`` is centred at pixel ``s * c + (s - 1) / 2``.
@@ -63,3 +63,16 @@ def homography_transfer_error(H: np.ndarray, k0: np.ndarray, k1: np.ndarray) -> 
     """``|| H k0 - k1 ||`` in pixels for matches ``(K, 2)`` -> ``(K,)`` (inf where H k0 is not finite)."""
     err = np.linalg.norm(apply_homography(H, k0)[0] - np.asarray(k1, dtype=np.float64).reshape(-1, 2), axis=1)
     return np.where(np.isfinite(err), err, np.inf)
+
+
+def normalize_keypoints(keypoints: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Pixels ``(N, 2)`` -> K-normalised image coordinates ``((x - cx) / fx, (y - cy) / fy)`` (zero
+    skew, as in every camera of the package)."""
+    K = np.asarray(K, dtype=np.float64)
+    return (np.asarray(keypoints, dtype=np.float64) - K[[0, 1], [2, 2]]) / K[[0, 1], [0, 1]]
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """Cross-product matrix ``[v]x`` of a 3-vector (float64)."""
+    x, y, z = np.asarray(v, dtype=np.float64).reshape(3)
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])

@@ -19,7 +19,7 @@ from .io import atomic_output, check_output_path, read_image_file, to_gray_float
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
-    from .api import MatchResult
+    from .inference.matcher import MatchResult
 
 #: Coarse-grid stride and affine window side (in 1/8 cells) of the model's intermediates.
 COARSE_STRIDE = 8

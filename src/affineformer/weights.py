@@ -1,10 +1,12 @@
-"""Reading and writing model weights (fp16 safetensors with the model config in the metadata)."""
+"""Model weights: fp16 safetensors with the network config and the validated inference defaults in
+the metadata; the shipped files; :func:`build_model`, the network built from a file."""
 
 from __future__ import annotations
 
 import json
 import os
 import tempfile
+import warnings
 from pathlib import Path
 
 import torch
@@ -32,13 +34,69 @@ ARCH_FIELDS = (
 )
 
 #: Inference settings a weights file may carry as its validated defaults (metadata key "inference",
-#: written by scripts/calibrate_inference.py); :func:`affineformer.model.build_model` applies them
-#: unless the caller overrides them.
-INFERENCE_FIELDS = ("match_threshold", "fine_iterations", "prewarp")
+#: written by scripts/calibrate_inference.py), unless the caller overrides them. The network's own
+#: (fields of ModelConfig) are applied by :func:`build_model`; the matcher layer's by
+#: :class:`affineformer.Matcher`.
+NETWORK_INFERENCE_FIELDS = ("match_threshold", "fine_iterations")
+MATCHER_INFERENCE_FIELDS = ("prewarp",)
+INFERENCE_FIELDS = NETWORK_INFERENCE_FIELDS + MATCHER_INFERENCE_FIELDS
 
 
 def default_weights_path(variant: str) -> Path:
     return WEIGHTS_DIR / f"affineformer-{variant}.safetensors"
+
+
+def resolve_weights(variant: str, weights: str | os.PathLike | None) -> Path | None:
+    """The file that ``weights`` names: "default" -> the shipped file of ``variant`` (None, with a
+    warning, while it does not exist), None -> None (random initialisation), else the path."""
+    if weights is None:
+        return None
+    if weights == "default":
+        path = default_weights_path(variant)
+        if path.is_file():
+            return path
+        warnings.warn(
+            f"no shipped weights for the {variant!r} variant yet: using random initialisation", stacklevel=3
+        )
+        return None
+    return Path(weights)
+
+
+def build_model(variant: str = "light", weights: str | os.PathLike | None = "default", **overrides):
+    """The network (:class:`~affineformer.model.AffineFormer`) of the paper's ``variant`` ("full" or
+    "light"), in eval mode.
+
+    Args:
+        weights: "default" (the weights shipped in the package for this variant; random initialisation
+            with a warning until they exist), None (random), or a path to a ``.safetensors`` /
+            checkpoint file.
+        overrides: fields of :class:`~affineformer.model.ModelConfig` (ablation switches, threshold...).
+    The file's validated network-level inference defaults (:data:`NETWORK_INFERENCE_FIELDS`: the
+    coarse threshold and the refinement passes) apply unless ``overrides`` name them; the matcher
+    layer's (the prewarp) are read by :class:`affineformer.Matcher`.
+    """
+    from .model import AffineFormer, model_config
+
+    model_config(variant)  # an unknown variant fails before any file is read
+    path = resolve_weights(variant, weights)
+    defaults = read_inference_defaults(path) if path is not None else {}
+    settings = {**{k: v for k, v in defaults.items() if k in NETWORK_INFERENCE_FIELDS}, **overrides}
+    model = AffineFormer(model_config(variant, **settings))
+    if path is not None:
+        load_weights(model, path)
+    return model.eval()
+
+
+def matcher_defaults(variant: str, weights: str | os.PathLike | None) -> dict:
+    """The matcher-layer inference defaults (:data:`MATCHER_INFERENCE_FIELDS`) of the file that
+    ``weights`` names ({} for random weights or a file without them)."""
+    if weights == "default":
+        path = default_weights_path(variant)
+        path = path if path.is_file() else None
+    else:
+        path = resolve_weights(variant, weights)
+    defaults = read_inference_defaults(path) if path is not None else {}
+    return {k: v for k, v in defaults.items() if k in MATCHER_INFERENCE_FIELDS}
 
 
 def save_weights(

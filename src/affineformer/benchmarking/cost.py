@@ -47,6 +47,22 @@ SHIPPED = "-shipped"
 IMAGES = COST_IMAGES
 
 
+class ShippedMatcher(torch.nn.Module):
+    """The shipped configuration of ``variant`` as a user runs it: the network with the weights'
+    inference defaults inside the matcher layer (:class:`affineformer.Matcher`, prewarp included),
+    on the given images without resizing. ``forward`` takes the batch of :func:`make_batch`."""
+
+    def __init__(self, variant: str) -> None:
+        super().__init__()
+        from affineformer.inference.matcher import Matcher
+
+        self.matcher = Matcher(variant, weights="default", device="cpu", max_size=0)
+        self.network = self.matcher.model  # registered, so that parameters() counts it
+
+    def forward(self, batch: dict):
+        return self.matcher.match(batch["image0"], batch["image1"])
+
+
 def make_model(name: str) -> torch.nn.Module:
     """``affineformer-{full,light}`` (random weights, the paper's settings), the same with
     :data:`SHIPPED` appended (the package's weights and defaults), or one of :data:`BASELINES`."""
@@ -55,15 +71,17 @@ def make_model(name: str) -> torch.nn.Module:
 
         model = LoFTR(pretrained=None).eval()
         return model.to(memory_format=torch.channels_last) if "channels-last" in name else model
-    from affineformer.config import PRESETS
-    from affineformer.model import build_model
+    from affineformer.model import PRESETS
+    from affineformer.weights import build_model
 
     parts = name.removesuffix(SHIPPED).split("-")
     if len(parts) != 2 or parts[0] != "affineformer" or parts[1] not in PRESETS:
         names = ", ".join(f"affineformer-{v}" for v in PRESETS)
         raise UserError(f"unknown model {name!r}: use {names} (either with {SHIPPED!r} appended) "
                         f"or one of {', '.join(BASELINES)}")
-    return build_model(parts[1], weights="default" if name.endswith(SHIPPED) else None).eval()
+    if name.endswith(SHIPPED):
+        return ShippedMatcher(parts[1]).eval()
+    return build_model(parts[1], weights=None).eval()
 
 
 def make_batch(h: int, w: int, seed: int = 0, images: str = "noise") -> dict:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ..config import PREWARP_MODES
+from ..inference import PREWARP_MODES
 
 POSE_EPILOG = """\
 Every method goes through the same pairs, resizing and estimator; the table shows pose AUC@5/10/20
@@ -118,9 +118,9 @@ def register(subparsers) -> None:
 def run(args: argparse.Namespace) -> int:
     from ..errors import UserError
     from ..evaluation.benchmarks import SYNTHETIC_DEFAULT_MAX_PAIRS, build_benchmark
-    from ..evaluation.metrics import poselib_available
     from ..evaluation.runner import EvalConfig, evaluate, format_table, save_results
     from ..methods import METHOD_NAMES, build_method
+    from ..ransac import poselib_available
 
     names = [n.strip() for n in args.methods.split(",") if n.strip()]
     if not names:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ..config import PREWARP_MODES
+from ..inference import PREWARP_MODES
 
 EPILOG = """\
 examples:
@@ -85,7 +85,7 @@ def build_matcher(args: argparse.Namespace):
     import sys
     import warnings
 
-    from ..api import Matcher
+    from ..inference.matcher import Matcher
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import ransac
 from ..geometry import homography_transfer_error
 from ..methods.base import Method
 from . import metrics
@@ -83,8 +84,9 @@ def evaluate_pair(
     rec.num_matches.append(len(k0))
     if isinstance(pair, PosePair):
         e0, e1 = pair.to_eval_frame(k0, k1)
-        est = metrics.estimate_pose(
-            e0, e1, pair.K0, pair.K1, cfg.estimator, cfg.pose_threshold_px, cfg.confidence
+        est = ransac.fit(
+            e0, e1, "essential", cfg.pose_threshold_px, cfg.confidence, K0=pair.K0, K1=pair.K1,
+            estimator=cfg.estimator,
         )
         r_err, t_err = metrics.relative_pose_error(
             pair.T_0to1, None if est is None else est.R, None if est is None else est.t
@@ -93,16 +95,14 @@ def evaluate_pair(
         rec.trans_errors.append(t_err)
         rec.errors.append(max(r_err, t_err))
         rec.num_inliers.append(0 if est is None else int(est.inliers.sum()))
-        if len(e0):
-            d = metrics.symmetric_epipolar_distance(e0, e1, pair.K0, pair.K1, pair.T_0to1)
-        else:
-            d = np.zeros(0)
         for t in PRECISION_THRESHOLDS:
-            rec.precision[t].append(float(np.mean(d < t)) if len(d) else 0.0)
+            rec.precision[t].append(metrics.epipolar_precision(e0, e1, pair.K0, pair.K1, pair.T_0to1, t))
     else:
-        H = metrics.estimate_homography(k0, k1, cfg.estimator, cfg.homography_threshold_px, cfg.confidence)
+        est = ransac.fit(
+            k0, k1, "homography", cfg.homography_threshold_px, cfg.confidence, estimator=cfg.estimator
+        )
         h, w = pair.image0.shape[:2]
-        rec.errors.append(metrics.corner_error(H, pair.H_0to1, w, h))
+        rec.errors.append(metrics.corner_error(None if est is None else est.matrix, pair.H_0to1, w, h))
         rec.num_correct.append(int(np.sum(homography_transfer_error(pair.H_0to1, k0, k1) < CORRECT_PX)))
 
 

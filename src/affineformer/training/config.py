@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import UserError
-from ..losses import LossConfig
+from .losses import LossConfig
 
 UNITS = ("step", "epoch")
 
@@ -119,7 +119,7 @@ class ModelSection:
         return section
 
     def model_config(self):
-        from ..config import model_config
+        from ..model import model_config
 
         return model_config(self.variant, **self.overrides)
 

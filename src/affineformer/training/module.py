@@ -7,14 +7,13 @@ import math
 import lightning as L
 import torch
 
-from ..config import model_config
 from ..errors import UserError
-from ..losses import LossConfig, total_loss
-from ..matching import mutual_nearest_matches
-from ..model import AffineFormer
-from ..supervision import coarse_ground_truth, fine_ground_truth, flow_ground_truth
+from ..model import AffineFormer, model_config
+from ..model.matching import mutual_nearest_matches
 from .config import OptimSection, _listify, section_from_dict
+from .losses import LossConfig, total_loss
 from .schedule import WarmupMultiStep
+from .supervision import coarse_ground_truth, fine_ground_truth, flow_ground_truth
 
 
 def sample_fine_matches(
@@ -40,6 +39,8 @@ def sample_fine_matches(
 
 def _model_config_from_dict(values: dict):
     values = dict(values)
+    # checkpoints written before the prewarp moved to the matcher layer carry it as a network field
+    values.pop("prewarp", None)
     variant = values.pop("variant", "light")
     return model_config(variant, **{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
 

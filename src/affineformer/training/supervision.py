@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import torch
 
-from .geometry import grid_coordinates, grid_to_pixel, pixel_to_grid
+from ..geometry import grid_coordinates, grid_to_pixel, pixel_to_grid
 
 COARSE_STRIDE = 8
 FLOW_STRIDE = 32

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 import torch
 
-from affineformer.api import Matcher, MatchResult, estimate_geometry
 from affineformer.errors import UserError
+from affineformer.inference.matcher import Matcher, MatchResult, estimate_geometry
 from affineformer.io import LoadedImage, atomic_output, load_image, network_to_original, to_gray_float
 from affineformer.viz import plot_affine, plot_matches, select_windows, window_quads
 
@@ -140,7 +140,7 @@ def test_homography_recovered_with_outliers():
     outlier = np.zeros(200, bool)
     outlier[::5] = True
     p1[outlier] += rng.uniform(30, 80, (outlier.sum(), 2))
-    Hm, inliers, R, t = estimate_geometry(p0, p1, "homography", threshold=1.0)
+    Hm, inliers, R, t = estimate_geometry(p0, p1, "homography", ransac_threshold=1.0)
     np.testing.assert_allclose(Hm / Hm[2, 2], H_TRUE, atol=1e-6)
     np.testing.assert_array_equal(inliers, ~outlier)
     assert R is None and t is None
@@ -165,12 +165,12 @@ def test_fundamental_and_essential_with_outliers():
     p0, p1, K0, K1, R_true, t_true = _two_views()
     p1 = p1.copy()
     p1[:20] += 40.0  # gross outliers
-    F, inl, _, _ = estimate_geometry(p0, p1, "fundamental", threshold=0.5)
+    F, inl, _, _ = estimate_geometry(p0, p1, "fundamental", ransac_threshold=0.5)
     assert inl[20:].mean() > 0.97 and not inl[:20].any()
     x0, x1 = np.c_[p0, np.ones(len(p0))], np.c_[p1, np.ones(len(p1))]
     F = F / np.linalg.norm(F)
     assert np.abs(np.einsum("ni,ij,nj->n", x1[20:], F, x0[20:])).max() < 1e-3
-    E, inl, R, t = estimate_geometry(p0, p1, "essential", K0=K0, K1=K1, threshold=0.5)
+    E, inl, R, t = estimate_geometry(p0, p1, "essential", K0=K0, K1=K1, ransac_threshold=0.5)
     assert E.shape == (3, 3) and not inl[:20].any() and inl[20:].mean() > 0.97
     angle = np.degrees(np.arccos(np.clip((np.trace(R.T @ R_true) - 1) / 2, -1, 1)))
     assert angle < 0.5 and float(t @ t_true) > 0.999
@@ -227,11 +227,11 @@ def test_max_size_maps_back_to_original_pixels(pair):
 
 def test_default_max_size_notice(caplog):
     matcher = Matcher("light", weights=None, device="cpu")
-    with caplog.at_level(logging.WARNING, logger="affineformer.api"):
+    with caplog.at_level(logging.WARNING, logger="affineformer.inference.matcher"):
         loaded = matcher.load(np.zeros((16, 3200), np.uint8))
     assert loaded.size == (1600, 8) and loaded.scale == (2.0, 2.0)
     assert len(caplog.records) == 1 and "1600" in caplog.records[0].getMessage()
-    with caplog.at_level(logging.WARNING, logger="affineformer.api"):
+    with caplog.at_level(logging.WARNING, logger="affineformer.inference.matcher"):
         matcher.load(np.zeros((16, 1600), np.uint8))  # below the limit
         assert matcher.load(np.zeros((3000, 20), np.uint8)).size == (11, 1600)  # noticed once only
     assert len(caplog.records) == 1

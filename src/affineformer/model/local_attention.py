@@ -17,15 +17,9 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from ..geometry import grid_coordinates, grid_to_pixel
 from .affine_field import apply_affine
-from .geometry import grid_coordinates, grid_to_pixel, normalize_for_grid_sample
-
-
-def patch_offsets(n: int, device=None) -> torch.Tensor:
-    """``(n*n, 2)`` offsets (x, y) of an ``n x n`` patch of unit spacing centred on 0, row-major."""
-    r = torch.arange(n, device=device, dtype=torch.float32) - (n - 1) / 2.0
-    ys, xs = torch.meshgrid(r, r, indexing="ij")
-    return torch.stack([xs, ys], dim=-1).reshape(-1, 2)
+from .sampling import patch_offsets, sample_map
 
 
 def window_centers(hw: int, ww: int, l: int, device=None) -> torch.Tensor:
@@ -64,8 +58,7 @@ def border_windows(
         (tgt[..., 0] >= -0.5) & (tgt[..., 0] <= wt - 0.5) & (tgt[..., 1] >= -0.5) & (tgt[..., 1] <= ht - 0.5)
     )
     if mask_t is not None:
-        grid = normalize_for_grid_sample(tgt, ht, wt).reshape(b, h, w * 4, 2)
-        m = F.grid_sample(mask_t[:, None].float(), grid, mode="nearest", align_corners=False)
+        m = sample_map(mask_t[:, None].float(), tgt.reshape(b, h, w * 4, 2), mode="nearest")
         inside = inside & (m[:, 0].reshape(b, h, w, 4) > 0.5)
     return ~inside.all(-1)
 
@@ -86,12 +79,11 @@ def sample_target_patches(
     n = alpha * l
     pos = target_patch_positions(aff, l, alpha)  # (B, h, w, n*n, 2)
     # lay the patches out as an image (B, h*n, w*n, 2) so that one grid_sample reads them all
-    grid = normalize_for_grid_sample(pos, ht, wt).reshape(b, h, w, n, n, 2).transpose(2, 3)
-    grid = grid.reshape(b, h * n, w * n, 2).to(feat.dtype)
-    tok = F.grid_sample(feat, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+    pos = pos.reshape(b, h, w, n, n, 2).transpose(2, 3).reshape(b, h * n, w * n, 2)
+    tok = sample_map(feat, pos)
     tok = tok.reshape(b, c, h, n, w, n).permute(0, 2, 4, 3, 5, 1).reshape(b, h, w, n * n, c)
     valid_src = feat.new_ones(b, 1, ht, wt) if mask is None else mask[:, None].to(feat.dtype)
-    valid = F.grid_sample(valid_src, grid, mode="bilinear", padding_mode="zeros", align_corners=False) > 0.5
+    valid = sample_map(valid_src, pos) > 0.5
     valid = valid.reshape(b, h, n, w, n).permute(0, 1, 3, 2, 4).reshape(b, h, w, n * n)
     return tok, valid
 

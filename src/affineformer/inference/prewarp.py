@@ -1,4 +1,4 @@
-"""Two-pass matching with a global prewarp (inference extension, not in the paper).
+"""Two-pass matching with a global prewarp: an inference strategy of the matcher layer (not in the paper).
 
 A matcher trained on a bounded range of rotation and scale is not invariant to either. When two views
 differ by a large rotation, zoom or tilt, the first pass still finds enough matches to estimate a
@@ -17,6 +17,8 @@ Decisions (fixed before any measurement, see docs/design.md "Prewarp"):
   centre. Translation alone changes nothing for a translation-equivariant matcher.
 - The first pass is kept when it has fewer than :data:`MIN_MATCHES` matches, the fit fails or is
   degenerate (a linear part outside :data:`MAX_SCALE`), or the second pass returns fewer matches.
+- It works on one pair at a time at the pair's own image sizes (padding of a batch is cropped off),
+  so batching never changes its decisions.
 
 Coordinates follow docs/conventions.md (pixel centres at integers), which is what
 ``kornia.geometry.transform.warp_perspective`` assumes with ``align_corners=True``.
@@ -24,12 +26,14 @@ Coordinates follow docs/conventions.md (pixel centres at integers), which is wha
 
 from __future__ import annotations
 
-import cv2
+from collections.abc import Callable
+
 import numpy as np
 import torch
 
-from .config import PREWARP_MODES as MODES
-from .geometry import apply_homography, clamp_to_image, image_corners
+from .. import ransac
+from ..geometry import apply_homography, clamp_to_image, image_corners
+from . import PREWARP_MODES as MODES
 
 #: Fewest first-pass matches from which a transform is fitted.
 MIN_MATCHES = 30
@@ -42,38 +46,21 @@ GATE_PX = 8.0
 MAX_SCALE = 8.0
 
 
-def fit_transform(kpts0: np.ndarray, kpts1: np.ndarray, mode: str) -> np.ndarray | None:
-    """``(3, 3)`` float64 transform with ``kpts1 ~ T kpts0`` fitted by OpenCV RANSAC, or None.
+def fit_transform(keypoints0: np.ndarray, keypoints1: np.ndarray, mode: str) -> np.ndarray | None:
+    """``(3, 3)`` float64 transform with ``keypoints1 ~ T keypoints0`` fitted by RANSAC
+    (:func:`affineformer.ransac.fit`, :data:`FIT_THRESHOLD_PX`), or None (fewer than
+    :data:`MIN_MATCHES` matches, or no fit).
 
     Args:
-        kpts0, kpts1: ``(K, 2)`` matched pixels. mode: "similarity" (rotation, uniform scale,
-            translation: ``estimateAffinePartial2D``), "affine" (``estimateAffine2D``) or
-            "homography" (``findHomography``).
+        keypoints0, keypoints1: ``(K, 2)`` matched pixels. mode: "similarity" (rotation, uniform
+            scale, translation), "affine" or "homography".
     """
     if mode not in MODES[1:]:
         raise ValueError(f"unknown prewarp mode {mode!r}; choose one of {', '.join(MODES[1:])}")
-    k0 = np.asarray(kpts0, dtype=np.float64).reshape(-1, 2)
-    k1 = np.asarray(kpts1, dtype=np.float64).reshape(-1, 2)
-    if len(k0) < MIN_MATCHES:
+    if len(keypoints0) < MIN_MATCHES:
         return None
-    try:
-        if mode == "homography":
-            T, _ = cv2.findHomography(
-                k0, k1, method=cv2.RANSAC, ransacReprojThreshold=FIT_THRESHOLD_PX, confidence=0.999,
-                maxIters=2000,
-            )
-        else:
-            fit = cv2.estimateAffinePartial2D if mode == "similarity" else cv2.estimateAffine2D
-            A, _ = fit(
-                k0, k1, method=cv2.RANSAC, ransacReprojThreshold=FIT_THRESHOLD_PX, confidence=0.999,
-                maxIters=2000,
-            )
-            T = None if A is None else np.vstack([A, [0.0, 0.0, 1.0]])
-    except cv2.error:
-        return None
-    if T is None or not np.all(np.isfinite(T)):
-        return None
-    return np.asarray(T, dtype=np.float64)
+    fit = ransac.fit(keypoints0, keypoints1, mode, FIT_THRESHOLD_PX, confidence=0.999, max_iters=2000)
+    return None if fit is None else fit.matrix
 
 
 def jacobian(T: np.ndarray, point: np.ndarray) -> np.ndarray:
@@ -130,61 +117,47 @@ def warp(image: torch.Tensor, valid: torch.Tensor, T: np.ndarray, size: tuple[in
     return out.to(image.dtype), keep
 
 
-_KEYS = ("keypoints0", "keypoints1", "confidence", "batch_indexes")
+Network = Callable[[dict], dict]
 
 
-def rematch(model, batch: dict, first: dict, mode: str) -> dict:
-    """Second pass of :class:`~affineformer.model.AffineFormer` ``forward`` with prewarp ``mode``.
+def rematch(
+    network: Network, image0: torch.Tensor, image1: torch.Tensor, first: dict, mode: str
+) -> dict | None:
+    """Second pass for one pair with prewarp ``mode``.
 
     Args:
-        model: the matcher (its ``extract`` / ``match_features`` run once more per warped pair).
-        batch: the forward's input (``image0``/``image1`` ``(B, 1, H, W)``, optional masks).
-        first: the first pass's output (``keypoints0/1`` (K, 2), ``confidence``, ``batch_indexes``).
+        network: the single-pass matcher (:class:`~affineformer.model.AffineFormer`): a batch dict of
+            ``image0``/``image1`` ``(1, 1, h, w)`` and ``mask0``/``mask1`` ``(1, h, w)`` in, a dict with
+            ``keypoints0``, ``keypoints1``, ``confidence`` out.
+        image0, image1: ``(1, 1, H, W)`` the pair at its own size (no batch padding).
+        first: the first pass's ``keypoints0`` / ``keypoints1`` ``(K, 2)`` and ``confidence`` ``(K,)``.
     Returns:
-        the same keys, each pair's matches replaced by its second pass where one ran (batch order).
+        ``keypoints0``, ``keypoints1`` (in the pixels of ``image0`` / ``image1``) and ``confidence`` of
+        the second pass, or None where the first pass is kept (see the module docstring).
     """
     if mode == "none":
-        return first
-    out: dict[str, list[torch.Tensor]] = {k: [] for k in _KEYS}
-    b_ids = first["batch_indexes"]
-    for b in range(batch["image0"].shape[0]):
-        sel = b_ids == b
-        pair = {k: v[sel] for k, v in first.items() if k in out}
-        second = _rematch_pair(model, batch, b, pair, mode)
-        for k in out:
-            out[k].append(second[k] if second is not None else pair[k])
-    return {k: torch.cat(v) for k, v in out.items()}
-
-
-def _mask(batch: dict, side: int, b: int) -> torch.Tensor:
-    img = batch[f"image{side}"]
-    m = batch.get(f"mask{side}")
-    if m is None:
-        return torch.ones(1, *img.shape[-2:], dtype=torch.bool, device=img.device)
-    return m[b : b + 1].to(torch.bool)
-
-
-def _rematch_pair(model, batch: dict, b: int, pair: dict, mode: str) -> dict | None:
-    k0 = pair["keypoints0"].double().cpu().numpy()
-    k1 = pair["keypoints1"].double().cpu().numpy()
-    img0, img1 = batch["image0"][b : b + 1], batch["image1"][b : b + 1]
-    (h0, w0), (h1, w1) = img0.shape[-2:], img1.shape[-2:]
+        return None
+    k0 = first["keypoints0"].double().cpu().numpy()
+    k1 = first["keypoints1"].double().cpu().numpy()
+    (h0, w0), (h1, w1) = image0.shape[-2:], image1.shape[-2:]
     T = fit_transform(k0, k1, mode)
     if not usable(T, w0, h0):
         return None
+    full0 = torch.ones(1, h0, w0, dtype=torch.bool, device=image0.device)
+    full1 = torch.ones(1, h1, w1, dtype=torch.bool, device=image1.device)
     centre0 = np.array([(w0 - 1) / 2.0, (h0 - 1) / 2.0])
     if abs(np.linalg.det(jacobian(T, centre0))) >= 1.0:  # image 0 is enlarged: warp it into frame 1
-        warped, valid = warp(img0, _mask(batch, 0, b), T, (h1, w1))
-        sub = {"image0": warped, "image1": img1, "mask0": valid, "mask1": _mask(batch, 1, b)}
+        warped, valid = warp(image0, full0, T, (h1, w1))
+        sub = {"image0": warped, "image1": image1, "mask0": valid, "mask1": full1}
         back0, back1 = np.linalg.inv(T), None
     else:  # image 1 is enlarged by T^-1: warp it into frame 0
-        warped, valid = warp(img1, _mask(batch, 1, b), np.linalg.inv(T), (h0, w0))
-        sub = {"image0": img0, "image1": warped, "mask0": _mask(batch, 0, b), "mask1": valid}
+        warped, valid = warp(image1, full1, np.linalg.inv(T), (h0, w0))
+        sub = {"image0": image0, "image1": warped, "mask0": full0, "mask1": valid}
         back0, back1 = None, T
-    res = model.match_features(model.extract(sub, keep_sim=False))
+    res = network(sub)
     if len(res["keypoints0"]) < len(k0):
         return None
-    dev, dt = pair["keypoints0"].device, pair["keypoints0"].dtype
+    dev, dt = first["keypoints0"].device, first["keypoints0"].dtype
 
     def back(kp: torch.Tensor, M: np.ndarray | None) -> torch.Tensor:
         if M is None:
@@ -195,5 +168,4 @@ def _rematch_pair(model, batch: dict, b: int, pair: dict, mode: str) -> dict | N
         "keypoints0": clamp_to_image(back(res["keypoints0"], back0), h0, w0),
         "keypoints1": clamp_to_image(back(res["keypoints1"], back1), h1, w1),
         "confidence": res["confidence"],
-        "batch_indexes": torch.full_like(res["batch_indexes"], b),
     }

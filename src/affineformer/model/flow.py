@@ -10,7 +10,7 @@ from __future__ import annotations
 import torch
 import torch.nn as nn
 
-from .geometry import grid_coordinates, grid_to_pixel
+from ..geometry import grid_coordinates, grid_to_pixel
 from .position_encoding import sinusoidal_embedding
 
 

@@ -1,6 +1,10 @@
 """AffineFormer (paper Fig. 2): backbone -> position encoding -> interleaved self/cross blocks ->
 dual-softmax + MNN coarse matches at 1/8 -> correlation refinement at 1/2.
 
+This module is the network and nothing else: tensors in, tensors out, one pass (no NumPy, no
+OpenCV). What is done around it at inference (resizing, the two-pass prewarp, the weights' validated
+defaults) lives in :mod:`affineformer.inference`; ground truth and losses in :mod:`affineformer.training`.
+
 Example::
 
     >>> import torch, affineformer
@@ -12,21 +16,17 @@ Example::
 
 from __future__ import annotations
 
-import warnings
-
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from ..geometry import clamp_to_image
 from .backbone import build_backbone
-from .config import ModelConfig, model_config
-from .geometry import clamp_to_image
+from .config import ModelConfig
 from .matching import dual_softmax, mutual_nearest_matches, similarity_matrix
 from .position_encoding import position_encoding_map
-from .prewarp import rematch
 from .refinement import FineRefiner, cell_centers_px
 from .transformer import AttentionStack
-from .weights import default_weights_path, load_weights, read_inference_defaults
 
 #: Inputs are padded bottom-right to a multiple of this (1/32 tokens must tile the 1/8 grid).
 DIVISOR = 32
@@ -171,23 +171,20 @@ class AffineFormer(nn.Module):
         }
 
     def forward(self, batch: dict, return_intermediates: bool = False) -> dict:
-        """Match the image pairs of ``batch``.
+        """Match the image pairs of ``batch``: the paper's single pass.
 
         Args:
             batch: ``image0``, ``image1`` ``(B, 1, H, W)`` float in [0, 1] (any H, W >= 8; the two images
                 may differ in size); optional ``mask0``, ``mask1`` ``(B, H, W)`` bool.
             return_intermediates: also return ``intermediates``: per cross block a dict with ``flow0``
                 (B, H/32', W/32', 2) in image-1 1/8-grid coordinates, ``log_sigma0``, ``affine0``
-                (B, H8/4, W8/4, 2, 3), ``fusion0`` (B, H8, W8), and the same with suffix 1 (1 -> 0); with
-                ``config.prewarp`` set, those of the first (unwarped) pass.
+                (B, H8/4, W8/4, 2, 3), ``fusion0`` (B, H8, W8), and the same with suffix 1 (1 -> 0).
         Returns:
             a new dict: ``keypoints0``, ``keypoints1`` (K, 2) float pixels (x, y) of the input images,
             ``confidence`` (K,), ``batch_indexes`` (K,) long.
         """
         feats = self.extract(batch, keep_sim=False)
         out = self.match_features(feats)
-        if self.config.prewarp != "none":  # inference extension (affineformer.prewarp), off in the paper
-            out = rematch(self, batch, out, self.config.prewarp)
         if return_intermediates:
             out["intermediates"] = feats["flows"]
         return out
@@ -204,25 +201,3 @@ class AffineFormer(nn.Module):
             "batch_indexes": mt["b_ids"],
         }
 
-
-def build_model(variant: str = "light", weights: str | None = "default", **overrides) -> AffineFormer:
-    """Build a model of the paper's ``variant`` ("full" or "light"), in eval mode.
-
-    Args:
-        weights: "default" (the weights shipped in the package for this variant; random initialisation
-            with a warning until they exist), None (random), or a path to a ``.safetensors`` /
-            checkpoint file.
-        overrides: fields of :class:`~affineformer.config.ModelConfig` (ablation switches, threshold...).
-    """
-    path = default_weights_path(variant) if weights == "default" else weights
-    if weights == "default" and not path.is_file():
-        warnings.warn(
-            f"no shipped weights for the {variant!r} variant yet: using random initialisation", stacklevel=2
-        )
-        path = None
-    # the file's validated inference defaults (weights.INFERENCE_FIELDS), then the caller's overrides
-    settings = {**(read_inference_defaults(path) if path is not None else {}), **overrides}
-    model = AffineFormer(model_config(variant, **settings))
-    if path is not None:
-        load_weights(model, path)
-    return model.eval()

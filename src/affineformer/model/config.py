@@ -1,4 +1,4 @@
-"""Model configuration: one dataclass, the paper's two variants as named presets, and the ablation
+"""Network configuration: one dataclass, the paper's two variants as named presets, and the ablation
 switches of Tab. 3 (ablation) and the supplement's regularization table.
 
 Use :func:`model_config` to get a preset with overrides::
@@ -11,11 +11,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from .errors import UserError
-
-#: Prewarp modes of :mod:`affineformer.prewarp` (defined here, where the CLI can import them without
-#: OpenCV or torch): the transform fitted to the first pass's matches; "none" is the paper's single pass.
-PREWARP_MODES = ("none", "similarity", "affine", "homography")
+from ..errors import UserError
 
 
 @dataclass(frozen=True)
@@ -56,9 +52,6 @@ class ModelConfig:
     # the target window on the refined point and regresses the remaining residual; 1 is the paper's
     # single pass. Shipped weights carry the value validated for them (docs/design.md).
     fine_iterations: int = 1
-    # decision (extension, not in the paper): two-pass matching with a global prewarp fitted to the
-    # first pass's matches, one of PREWARP_MODES; "none" is the paper's single pass.
-    prewarp: str = "none"
     # --- ablation switches (Tab. 3 and the regularization table)
     use_local_attention: bool = True
     use_selective_fusion: bool = True
@@ -78,8 +71,6 @@ class ModelConfig:
             raise UserError(f"fine_iterations must be an integer >= 1, got {out.fine_iterations!r}")
         if not 0.0 <= out.match_threshold < 1.0:
             raise UserError(f"match_threshold must lie in [0, 1), got {out.match_threshold!r}")
-        if out.prewarp not in PREWARP_MODES:
-            raise UserError(f"prewarp must be one of {', '.join(PREWARP_MODES)}, got {out.prewarp!r}")
         return out
 
     def to_dict(self) -> dict:

@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import torch
 
-from .errors import UserError
-from .geometry import grid_coordinates
+from ..errors import UserError
+from ..geometry import grid_coordinates
 
 
 @dataclass(frozen=True)

@@ -10,37 +10,15 @@ from __future__ import annotations
 
 import torch
 import torch.nn as nn
-import torch.nn.functional as F
 
-from .geometry import grid_to_pixel, normalize_for_grid_sample, pixel_to_grid
-from .local_attention import patch_offsets
+from ..geometry import grid_to_pixel, pixel_to_grid
+from .sampling import sample_windows
 
 
 def cell_centers_px(ids: torch.Tensor, w_c: int, stride: int = 8) -> torch.Tensor:
     """Coarse cell indices ``(K,)`` of a grid ``w_c`` wide -> cell-centre pixels ``(K, 2)``."""
     xy = torch.stack([ids % w_c, torch.div(ids, w_c, rounding_mode="floor")], dim=-1).float()
     return grid_to_pixel(xy, stride)
-
-
-def sample_windows(feat: torch.Tensor, b_ids: torch.Tensor, centers_px: torch.Tensor, w: int) -> torch.Tensor:
-    """Bilinearly read ``w x w`` windows of a 1/2 map around pixel positions.
-
-    Args: ``feat`` (B, C, H2, W2); ``b_ids`` (K,); ``centers_px`` (K, 2) full-resolution pixels.
-    Returns: ``(K, w*w, C)`` (row-major window order).
-    """
-    k = centers_px.shape[0]
-    c = feat.shape[1]
-    h2, w2 = feat.shape[-2:]
-    pos = pixel_to_grid(centers_px, 2)[:, None, :] + patch_offsets(w, feat.device)  # (K, w*w, 2) in 1/2 grid
-    grid = normalize_for_grid_sample(pos, h2, w2).to(feat.dtype)
-    out = feat.new_zeros(k, w * w, c)
-    for bi in torch.unique(b_ids).tolist():  # loop over the batch only
-        sel = (b_ids == bi).nonzero(as_tuple=True)[0]
-        s = F.grid_sample(
-            feat[bi : bi + 1], grid[sel][None], mode="bilinear", align_corners=False
-        )  # (1,C,k,w*w)
-        out[sel] = s[0].permute(1, 2, 0)
-    return out
 
 
 class FineRefiner(nn.Module):
@@ -79,8 +57,8 @@ class FineRefiner(nn.Module):
         """``feat_f*`` (B, Cf, H2, W2); ``b_ids`` (K,); ``center*`` (K, 2) pixels. Returns offset (K, 2)."""
         if b_ids.numel() == 0:
             return center1.new_zeros(0, 2)
-        p0 = self.proj(sample_windows(feat_f0, b_ids, center0, self.w))
-        p1 = self.proj(sample_windows(feat_f1, b_ids, center1, self.w))
+        p0 = self.proj(sample_windows(feat_f0, b_ids, pixel_to_grid(center0, 2), self.w))
+        p1 = self.proj(sample_windows(feat_f1, b_ids, pixel_to_grid(center1, 2), self.w))
         corr = torch.einsum("kic,kjc->kij", p0, p1) * p0.shape[-1] ** -0.5  # (K, src w^2, tgt w^2)
         corr = corr.reshape(-1, self.w * self.w, self.w, self.w)
         return torch.tanh(self.head(self.net(corr).flatten(1)).float())

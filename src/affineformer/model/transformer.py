@@ -13,12 +13,12 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from ..geometry import grid_coordinates
 from .affine_field import fit_affine_field, select_most_certain, translation_field
 from .attention import FeedForward, GlobalAttention, SelfBlock
 from .config import ModelConfig
 from .flow import FlowHead
 from .fusion import SelectiveFusion
-from .geometry import grid_coordinates
 from .local_attention import DeformableLocalAttention, border_windows
 
 

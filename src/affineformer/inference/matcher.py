@@ -2,7 +2,7 @@
 
 Example::
 
-    >>> from affineformer.api import Matcher
+    >>> from affineformer import Matcher
     >>> matcher = Matcher("light")
     >>> result = matcher.match("a.jpg", "b.jpg", geometry="homography")  # doctest: +SKIP
     >>> result.keypoints0.shape, result.inliers.sum(), result.matrix      # doctest: +SKIP
@@ -23,8 +23,10 @@ from typing import Any
 
 import numpy as np
 
-from .errors import UserError
-from .io import LoadedImage, atomic_output, load_image, network_to_original
+from .. import ransac
+from ..errors import UserError
+from ..io import LoadedImage, atomic_output, load_image, network_to_original
+from . import PREWARP_MODES
 
 logger = logging.getLogger(__name__)
 
@@ -35,8 +37,8 @@ PAD_MULTIPLE = 32
 GEOMETRIES = ("homography", "fundamental", "essential")
 #: Default RANSAC thresholds in original-image pixels.
 DEFAULT_RANSAC_THRESHOLD = {"homography": 3.0, "fundamental": 1.0, "essential": 1.0}
-#: Fewest matches each model can be estimated from.
-MIN_MATCHES = {"homography": 4, "fundamental": 8, "essential": 5}
+#: RANSAC confidence and iteration cap of :meth:`Matcher.match`'s ``geometry``.
+RANSAC_CONFIDENCE, RANSAC_MAX_ITERS = 0.9999, 10000
 #: Seed of the random initialisation when no trained weights are loaded (keeps runs repeatable).
 INIT_SEED = 0
 
@@ -115,107 +117,38 @@ def estimate_geometry(
     geometry: str,
     K0: np.ndarray | None = None,
     K1: np.ndarray | None = None,
-    threshold: float | None = None,
-    confidence: float = 0.9999,
-    max_iters: int = 10000,
+    ransac_threshold: float | None = None,
 ) -> tuple[np.ndarray | None, np.ndarray, np.ndarray | None, np.ndarray | None]:
-    """Fit H, F or E with OpenCV RANSAC.
+    """Fit H, F or E to one pair's matches as :meth:`Matcher.match` does (:func:`affineformer.ransac.fit`
+    with :data:`DEFAULT_RANSAC_THRESHOLD`, :data:`RANSAC_CONFIDENCE`, :data:`RANSAC_MAX_ITERS`).
 
-    Args:
-        keypoints0, keypoints1: ``(K, 2)`` matched pixels.
-        geometry: "homography", "fundamental" or "essential" (needs ``K0``, ``K1`` in the same pixels).
-        threshold: inlier threshold in pixels (defaults in :data:`DEFAULT_RANSAC_THRESHOLD`); for the
-            essential matrix it is divided by the mean focal length.
-    Returns:
-        ``(matrix or None, inliers (K,) bool, R or None, t or None)``.
+    Returns ``(matrix or None, inliers (K,) bool, R or None, t or None)``; R and t for "essential".
     """
-    import cv2
-
     if geometry not in GEOMETRIES:
         raise UserError(f"unknown geometry {geometry!r}; choose one of {', '.join(GEOMETRIES)}")
-    thr = DEFAULT_RANSAC_THRESHOLD[geometry] if threshold is None else float(threshold)
-    if not thr > 0:
-        raise UserError(f"RANSAC threshold must be positive, got {threshold}")
-    p0 = np.asarray(keypoints0, np.float64).reshape(-1, 2)
-    p1 = np.asarray(keypoints1, np.float64).reshape(-1, 2)
-    n = len(p0)
-    none = np.zeros(n, dtype=bool)
-    if geometry == "essential":
-        K0, K1 = _check_intrinsics(K0, "K0"), _check_intrinsics(K1, "K1")
-    if n < MIN_MATCHES[geometry]:
-        return None, none, None, None
-
-    if geometry == "homography":
-        H, mask = cv2.findHomography(p0, p1, cv2.RANSAC, thr, maxIters=max_iters, confidence=confidence)
-        return (None, none, None, None) if H is None else (H, mask.ravel().astype(bool), None, None)
-    if geometry == "fundamental":
-        F, mask = cv2.findFundamentalMat(p0, p1, cv2.FM_RANSAC, thr, confidence, max_iters)
-        if F is None or F.shape != (3, 3):
-            return None, none, None, None
-        return F, mask.ravel().astype(bool), None, None
-
-    n0 = cv2.undistortPoints(p0.reshape(-1, 1, 2), K0, None).reshape(-1, 2)
-    n1 = cv2.undistortPoints(p1.reshape(-1, 1, 2), K1, None).reshape(-1, 2)
-    focal = np.mean([K0[0, 0], K0[1, 1], K1[0, 0], K1[1, 1]])
-    E_all, mask = cv2.findEssentialMat(
-        n0, n1, np.eye(3), method=cv2.RANSAC, prob=confidence, threshold=thr / focal, maxIters=max_iters
+    thr = DEFAULT_RANSAC_THRESHOLD[geometry] if ransac_threshold is None else float(ransac_threshold)
+    fit = ransac.fit(
+        keypoints0, keypoints1, geometry, thr, RANSAC_CONFIDENCE, RANSAC_MAX_ITERS, K0=K0, K1=K1
     )
-    if E_all is None or mask is None:
-        return None, none, None, None
-    inliers = mask.ravel().astype(bool)
-    best = None
-    for k in range(E_all.shape[0] // 3):  # up to 3 solutions: keep the one most points lie in front of
-        E = E_all[3 * k : 3 * k + 3]
-        count, R, t, _ = cv2.recoverPose(E, n0[inliers], n1[inliers], np.eye(3))
-        if best is None or count > best[0]:
-            best = (count, E, R, t.ravel())
-    if best is None:
-        return None, none, None, None
-    return best[1], inliers, best[2], best[3]
-
-
-def _check_intrinsics(K: Any, name: str) -> np.ndarray:
-    if K is None:
-        raise UserError(f"geometry 'essential' needs camera intrinsics {name} (3x3)")
-    K = np.asarray(K, dtype=np.float64)
-    if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise UserError(f"{name} must be a 3x3 intrinsics matrix with positive focal lengths")
-    return K
-
-
-def resolve_device(device: str = "auto"):
-    """ "auto" -> CUDA if available, else Apple MPS, else CPU; otherwise a checked torch.device."""
-    import torch
-
-    if device == "auto":
-        if torch.cuda.is_available():
-            return torch.device("cuda")
-        mps = getattr(torch.backends, "mps", None)
-        return torch.device("mps" if mps is not None and mps.is_available() else "cpu")
-    try:
-        dev = torch.device(device)
-    except (RuntimeError, TypeError):
-        raise UserError(f"unknown device {device!r} (use auto, cpu, cuda or cuda:N)") from None
-    if dev.type == "cuda" and not torch.cuda.is_available():
-        raise UserError(f"device {device!r} requested but CUDA is not available")
-    if dev.type == "cuda" and dev.index is not None and dev.index >= torch.cuda.device_count():
-        raise UserError(f"device {device!r} does not exist ({torch.cuda.device_count()} CUDA device(s))")
-    return dev
+    if fit is None:
+        return None, np.zeros(len(keypoints0), dtype=bool), None, None
+    return fit.matrix, fit.inliers, fit.R, fit.t
 
 
 class Matcher:
-    """Load the model once, then match image pairs.
+    """Load the network once, then match image pairs.
 
     Args:
         variant: "light" or "full".
         weights: "default" (shipped weights), None (random init, seeded so runs repeat) or a path.
-        device: "auto", "cpu", "cuda", "cuda:1", ...
+        device: "auto", "cpu", "cuda", "cuda:1", "mps", ...
         max_size: longest image side seen by the network; None uses :data:`DEFAULT_MAX_SIZE` and logs
             a one-line notice when it downsizes; 0 never resizes.
         threshold: coarse matching score threshold (None: the weights' validated default, see
             docs/weights.md; 0.2 without one).
-        prewarp: two-pass matching mode of :mod:`affineformer.prewarp` ("none", "similarity",
-            "affine", "homography"; None: the weights' validated default, "none" without one).
+        prewarp: two-pass matching mode of :mod:`affineformer.inference.prewarp` ("none",
+            "similarity", "affine", "homography"; None: the weights' validated default, "none"
+            without one).
     """
 
     def __init__(
@@ -229,20 +162,23 @@ class Matcher:
     ) -> None:
         import torch
 
-        from .model import build_model
+        from ..runtime import resolve_device
+        from ..weights import build_model, matcher_defaults
 
         if max_size is not None and max_size != 0 and max_size < 8:
             raise UserError(f"max_size must be 0 (no resizing) or at least 8 px, got {max_size}")
-        # the threshold's range is checked with the other model options (ModelConfig.replace)
+        if prewarp is not None and prewarp not in PREWARP_MODES:
+            raise UserError(f"prewarp must be one of {', '.join(PREWARP_MODES)}, got {prewarp!r}")
+        # the threshold's range is checked with the other network options (ModelConfig.replace)
         self.device = resolve_device(device)
         self.max_size = max_size
         overrides = {} if threshold is None else {"match_threshold": float(threshold)}
-        if prewarp is not None:  # checked with the other model options
-            overrides["prewarp"] = prewarp
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(INIT_SEED)
             model = build_model(variant=variant, weights=weights, **overrides)
         self.model = model.eval().to(self.device)
+        #: the two-pass strategy: the caller's mode, else the weights' validated one, else "none"
+        self.prewarp = prewarp or matcher_defaults(variant, weights).get("prewarp", "none")
         self.variant = variant
         self.weights = weights
         self._resize_noticed = False
@@ -311,8 +247,8 @@ class Matcher:
         if geometry is not None and geometry not in GEOMETRIES:
             raise UserError(f"unknown geometry {geometry!r}; choose one of {', '.join(GEOMETRIES)}")
         if geometry == "essential":
-            _check_intrinsics(K0, "K0")
-            _check_intrinsics(K1, "K1")
+            ransac.check_intrinsics(K0, "K0")
+            ransac.check_intrinsics(K1, "K1")
         if batch_size < 1:
             raise UserError(f"batch_size must be at least 1, got {batch_size}")
         cache: dict[tuple[str, Any], LoadedImage] = {}
@@ -349,6 +285,8 @@ class Matcher:
     ) -> list[MatchResult]:
         import torch
 
+        from .prewarp import rematch
+
         batch: dict[str, torch.Tensor] = {}
         for side in (0, 1):
             images = [pair[side].image for pair in chunk]
@@ -363,16 +301,28 @@ class Matcher:
             batch[f"mask{side}"] = torch.from_numpy(mask).to(self.device)
         with torch.inference_mode():
             out = self.model(batch, return_intermediates=with_intermediates)
-        b_ids = out["batch_indexes"].cpu().numpy()
-        kp0 = out["keypoints0"].float().cpu().numpy()
-        kp1 = out["keypoints1"].float().cpu().numpy()
-        conf = out["confidence"].float().cpu().numpy()
+        b_ids = out["batch_indexes"]
         results = []
         for b, (im0, im1) in enumerate(chunk):
             sel = b_ids == b
-            # the model clamps to the batch tensor; clamp to this image (as an unpadded run would)
+            pair = {k: out[k][sel] for k in ("keypoints0", "keypoints1", "confidence")}
+            if self.prewarp != "none":  # the second pass runs on the pair at its own size
+                (h0, w0), (h1, w1) = im0.image.shape, im1.image.shape
+                with torch.inference_mode():
+                    second = rematch(
+                        self.model,
+                        batch["image0"][b : b + 1, :, :h0, :w0],
+                        batch["image1"][b : b + 1, :, :h1, :w1],
+                        pair,
+                        self.prewarp,
+                    )
+                pair = second if second is not None else pair
+            kp0 = pair["keypoints0"].float().cpu().numpy()
+            kp1 = pair["keypoints1"].float().cpu().numpy()
+            conf = pair["confidence"].float().cpu().numpy()
+            # the network clamps to the batch tensor; clamp to this image (as an unpadded run would)
             w1, h1 = im1.size
-            k1 = np.stack([kp1[sel, 0].clip(0, w1 - 1), kp1[sel, 1].clip(0, h1 - 1)], axis=-1)
+            k1 = np.stack([kp1[:, 0].clip(0, w1 - 1), kp1[:, 1].clip(0, h1 - 1)], axis=-1)
             inter = None
             if with_intermediates:
                 inter = [
@@ -381,9 +331,9 @@ class Matcher:
                 ]
             results.append(
                 MatchResult(
-                    keypoints0=network_to_original(kp0[sel], im0.scale),
+                    keypoints0=network_to_original(kp0, im0.scale),
                     keypoints1=network_to_original(k1, im1.scale),
-                    confidence=conf[sel].astype(np.float32),
+                    confidence=conf.astype(np.float32),
                     image_size0=im0.original_size,
                     image_size1=im1.original_size,
                     scale0=im0.scale,
@@ -404,9 +354,3 @@ def _padded_key(image: LoadedImage) -> tuple[int, int]:
     h, w = image.image.shape
     return _round_up(h), _round_up(w)
 
-
-def match_pair(image0: Any, image1: Any, **kwargs: Any) -> MatchResult:
-    """Convenience: build a :class:`Matcher` with ``kwargs`` and match one pair."""
-    match_keys = {"geometry", "K0", "K1", "ransac_threshold", "return_intermediates"}
-    match_kwargs = {k: kwargs.pop(k) for k in list(kwargs) if k in match_keys}
-    return Matcher(**kwargs).match(image0, image1, **match_kwargs)
