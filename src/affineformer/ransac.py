@@ -155,25 +155,19 @@ def fit(
     return out
 
 
-def _fit_opencv(p0, p1, model, thr, confidence, max_iters) -> Fit | None:
+def _fit_opencv(p0, p1, model, threshold_px, confidence, max_iters) -> Fit | None:
     import cv2
 
-    iters = {} if max_iters is None else {"maxIters": int(max_iters)}
+    common = {"ransacReprojThreshold": threshold_px, "confidence": confidence}
+    if max_iters is not None:
+        common["maxIters"] = int(max_iters)
     if model == "homography":
-        res = _opencv(
-            cv2.findHomography, p0, p1, method=cv2.RANSAC, ransacReprojThreshold=thr, confidence=confidence,
-            **iters,
-        )
+        res = _opencv(cv2.findHomography, p0, p1, method=cv2.RANSAC, **common)
     elif model == "fundamental":
-        res = _opencv(
-            cv2.findFundamentalMat, p0, p1, method=cv2.FM_RANSAC, ransacReprojThreshold=thr,
-            confidence=confidence, **iters,
-        )
+        res = _opencv(cv2.findFundamentalMat, p0, p1, method=cv2.FM_RANSAC, **common)
     else:
         estimate = cv2.estimateAffinePartial2D if model == "similarity" else cv2.estimateAffine2D
-        res = _opencv(
-            estimate, p0, p1, method=cv2.RANSAC, ransacReprojThreshold=thr, confidence=confidence, **iters
-        )
+        res = _opencv(estimate, p0, p1, method=cv2.RANSAC, **common)
         if res is not None and res[0] is not None:
             res = (np.vstack([res[0], [0.0, 0.0, 1.0]]), res[1])
     if res is None or res[0] is None or res[1] is None:
@@ -181,7 +175,7 @@ def _fit_opencv(p0, p1, model, thr, confidence, max_iters) -> Fit | None:
     return Fit(matrix=np.asarray(res[0], dtype=np.float64), inliers=res[1].reshape(-1) > 0)
 
 
-def _fit_essential_opencv(p0, p1, K0, K1, thr, confidence, max_iters) -> Fit | None:
+def _fit_essential_opencv(p0, p1, K0, K1, threshold_px, confidence, max_iters) -> Fit | None:
     """OpenCV's five-point RANSAC on K-normalised points, then ``recoverPose``: when OpenCV returns
     several stacked solutions, the one with most points in front of both cameras is kept."""
     import cv2
@@ -189,10 +183,10 @@ def _fit_essential_opencv(p0, p1, K0, K1, thr, confidence, max_iters) -> Fit | N
     focal = np.mean([K0[0, 0], K0[1, 1], K1[0, 0], K1[1, 1]])
     n0, n1 = normalize_keypoints(p0, K0), normalize_keypoints(p1, K1)
     eye = np.eye(3)
-    iters = {} if max_iters is None else {"maxIters": int(max_iters)}
-    res = _opencv(
-        cv2.findEssentialMat, n0, n1, eye, method=cv2.RANSAC, prob=confidence, threshold=thr / focal, **iters
-    )
+    options = {"prob": confidence, "threshold": threshold_px / focal}
+    if max_iters is not None:
+        options["maxIters"] = int(max_iters)
+    res = _opencv(cv2.findEssentialMat, n0, n1, eye, method=cv2.RANSAC, **options)
     if res is None:
         return None
     E, mask = res
@@ -207,19 +201,20 @@ def _fit_essential_opencv(p0, p1, K0, K1, thr, confidence, max_iters) -> Fit | N
     return best
 
 
-def _fit_poselib(p0, p1, model, thr, confidence, max_iters, K0, K1) -> Fit | None:
+def _fit_poselib(p0, p1, model, threshold_px, confidence, max_iters, K0, K1) -> Fit | None:
     """PoseLib's LO-RANSAC (minimal solvers, local optimisation, bundle refinement), in pixels."""
     poselib = _import_poselib()
-    ransac = {"success_prob": confidence}
+    options = {"success_prob": confidence}
     if max_iters is not None:
-        ransac["max_iterations"] = int(max_iters)
+        options["max_iterations"] = int(max_iters)
     try:
         if model == "homography":
-            H, info = poselib.estimate_homography(p0, p1, {**ransac, "max_reproj_error": thr}, {})
+            H, info = poselib.estimate_homography(p0, p1, {**options, "max_reproj_error": threshold_px}, {})
             inliers = np.asarray(info.get("inliers", []), dtype=bool).reshape(-1)
             return None if inliers.sum() < 4 else Fit(matrix=np.asarray(H, dtype=np.float64), inliers=inliers)
+        cameras = _poselib_camera(K0), _poselib_camera(K1)
         pose, info = poselib.estimate_relative_pose(
-            p0, p1, _poselib_camera(K0), _poselib_camera(K1), {**ransac, "max_epipolar_error": thr}, {}
+            p0, p1, *cameras, {**options, "max_epipolar_error": threshold_px}, {}
         )
     except (RuntimeError, ValueError):
         return None

@@ -74,11 +74,11 @@ class PosePair:
     scale1: np.ndarray = field(default_factory=lambda: np.ones(2))
     info: dict = field(default_factory=dict)
 
-    def to_eval_frame(self, kpts0: np.ndarray, kpts1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def to_eval_frame(self, keypoints0: np.ndarray, keypoints1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Map image pixels to evaluation-frame pixels: ``x = (x' + 0.5) * s - 0.5``."""
         return (
-            (np.asarray(kpts0, dtype=np.float64) + 0.5) * self.scale0 - 0.5,
-            (np.asarray(kpts1, dtype=np.float64) + 0.5) * self.scale1 - 0.5,
+            (np.asarray(keypoints0, dtype=np.float64) + 0.5) * self.scale0 - 0.5,
+            (np.asarray(keypoints1, dtype=np.float64) + 0.5) * self.scale1 - 0.5,
         )
 
 

@@ -85,15 +85,15 @@ def pose_error(T_0to1: np.ndarray, R: np.ndarray | None, t: np.ndarray | None) -
 
 
 def symmetric_epipolar_distance(
-    kpts0: np.ndarray, kpts1: np.ndarray, K0: np.ndarray, K1: np.ndarray, T_0to1: np.ndarray
+    keypoints0: np.ndarray, keypoints1: np.ndarray, K0: np.ndarray, K1: np.ndarray, T_0to1: np.ndarray
 ) -> np.ndarray:
     """Squared symmetric epipolar distance ``(N,)`` in K-normalised coordinates under the true
     essential matrix ``E = [t]x R``:
     ``(x1^T E x0)^2 * (1 / ||(E x0)_{1,2}||^2 + 1 / ||(E^T x1)_{1,2}||^2)``."""
     T = np.asarray(T_0to1, dtype=np.float64)
     E = skew(T[:3, 3]) @ T[:3, :3]
-    x0 = np.concatenate([normalize_keypoints(kpts0, K0), np.ones((len(kpts0), 1))], axis=1)
-    x1 = np.concatenate([normalize_keypoints(kpts1, K1), np.ones((len(kpts1), 1))], axis=1)
+    x0 = np.concatenate([normalize_keypoints(keypoints0, K0), np.ones((len(keypoints0), 1))], axis=1)
+    x1 = np.concatenate([normalize_keypoints(keypoints1, K1), np.ones((len(keypoints1), 1))], axis=1)
     Ex0 = x0 @ E.T
     Etx1 = x1 @ E
     num = np.sum(x1 * Ex0, axis=1) ** 2
@@ -103,8 +103,8 @@ def symmetric_epipolar_distance(
 
 
 def epipolar_precision(
-    kpts0: np.ndarray,
-    kpts1: np.ndarray,
+    keypoints0: np.ndarray,
+    keypoints1: np.ndarray,
     K0: np.ndarray,
     K1: np.ndarray,
     T_0to1: np.ndarray,
@@ -112,9 +112,9 @@ def epipolar_precision(
 ) -> float:
     """Fraction of matches whose :func:`symmetric_epipolar_distance` is below ``threshold``
     (0 with no matches)."""
-    if len(kpts0) == 0:
+    if len(keypoints0) == 0:
         return 0.0
-    return float(np.mean(symmetric_epipolar_distance(kpts0, kpts1, K0, K1, T_0to1) < threshold))
+    return float(np.mean(symmetric_epipolar_distance(keypoints0, keypoints1, K0, K1, T_0to1) < threshold))
 
 
 # ----------------------------------------------------------------------------- homography

@@ -63,11 +63,11 @@ class MethodRecord:
 CORRECT_PX = 3.0
 
 
-def _top_k(kpts0, kpts1, scores, k: int | None):
+def _top_k(keypoints0, keypoints1, scores, k: int | None):
     if k is None or len(scores) <= k:
-        return kpts0, kpts1, scores
+        return keypoints0, keypoints1, scores
     order = np.argsort(-scores, kind="stable")[:k]
-    return kpts0[order], kpts1[order], scores[order]
+    return keypoints0[order], keypoints1[order], scores[order]
 
 
 def evaluate_pair(

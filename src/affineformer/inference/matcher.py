@@ -126,9 +126,9 @@ def estimate_geometry(
     """
     if geometry not in GEOMETRIES:
         raise UserError(f"unknown geometry {geometry!r}; choose one of {', '.join(GEOMETRIES)}")
-    thr = DEFAULT_RANSAC_THRESHOLD[geometry] if ransac_threshold is None else float(ransac_threshold)
+    threshold_px = DEFAULT_RANSAC_THRESHOLD[geometry] if ransac_threshold is None else float(ransac_threshold)
     fit = ransac.fit(
-        keypoints0, keypoints1, geometry, thr, RANSAC_CONFIDENCE, RANSAC_MAX_ITERS, K0=K0, K1=K1
+        keypoints0, keypoints1, geometry, threshold_px, RANSAC_CONFIDENCE, RANSAC_MAX_ITERS, K0=K0, K1=K1
     )
     if fit is None:
         return None, np.zeros(len(keypoints0), dtype=bool), None, None

@@ -1,7 +1,7 @@
 """Matchers compared by the evaluation, behind one interface (:mod:`affineformer.methods.base`).
 
 ``build_method(name, **options)`` returns an object with ``name`` and
-``match(image0, image1) -> (kpts0 (K, 2), kpts1 (K, 2), scores (K,))`` in pixels of the given
+``match(image0, image1) -> (keypoints0 (K, 2), keypoints1 (K, 2), scores (K,))`` in pixels of the given
 grayscale images. Names: see :data:`METHOD_NAMES`. Options (all optional): ``variant``,
 ``weights`` and ``prewarp`` (affineformer), ``loftr_weights`` (loftr, required), ``max_keypoints``,
 ``device``.

@@ -1,6 +1,6 @@
 """Common interface of the matchers compared by the evaluation.
 
-Every method is an object with a ``name`` and ``match(image0, image1) -> (kpts0, kpts1, scores)``:
+Every method is an object with a ``name`` and ``match(image0, image1) -> (keypoints0, keypoints1, scores)``:
 ``image*`` are grayscale ``(H, W)`` arrays, ``uint8`` in [0, 255] or float in [0, 1]; the result is
 ``(K, 2)`` float64 pixel coordinates in the given images (pixel convention of
 ``docs/conventions.md``: centre of pixel (0, 0) at (0, 0)) and ``(K,)`` scores, higher = better.
@@ -67,7 +67,7 @@ def empty_result() -> MatchResult:
     return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0,))
 
 
-def as_result(kpts0, kpts1, scores) -> MatchResult:
+def as_result(keypoints0, keypoints1, scores) -> MatchResult:
     """Arrays (NumPy or torch) -> float64 NumPy ``(K, 2), (K, 2), (K,)``."""
 
     def arr(x) -> np.ndarray:
@@ -75,7 +75,7 @@ def as_result(kpts0, kpts1, scores) -> MatchResult:
             x = x.detach().cpu().numpy()
         return np.asarray(x, dtype=np.float64)
 
-    k0, k1, s = arr(kpts0).reshape(-1, 2), arr(kpts1).reshape(-1, 2), arr(scores).reshape(-1)
+    k0, k1, s = arr(keypoints0).reshape(-1, 2), arr(keypoints1).reshape(-1, 2), arr(scores).reshape(-1)
     if not (len(k0) == len(k1) == len(s)):
         raise ValueError(f"inconsistent match arrays: {len(k0)}, {len(k1)}, {len(s)}")
     return k0, k1, s
