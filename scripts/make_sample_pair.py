@@ -2,7 +2,7 @@
 """Make the README demo pair src/affineformer/assets/sample{0,1}.jpg and its ground truth.
 
 The pair is two virtual pinhole views of ONE held-out photograph (see
-scripts/fetch_training_photos.py, ``PINNED_HELDOUT``): the photo is treated as taken by a
+``affineformer.data.photos.split.PINNED_HELDOUT``): the photo is treated as taken by a
 pinhole camera with a 60-degree horizontal field of view, and two cameras sharing its centre
 but rotated differently (yaw, pitch, roll) and with different focal lengths re-project it.
 A rotating camera is a real two-view geometry whose pixel mapping is exactly a homography,

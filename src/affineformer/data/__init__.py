@@ -39,11 +39,12 @@ Keyword arguments per ``type`` (all optional unless marked *required*):
 from __future__ import annotations
 
 import inspect
-from typing import Any
-
-from torch.utils.data import Dataset
+from typing import TYPE_CHECKING, Any
 
 from ..errors import UserError
+
+if TYPE_CHECKING:  # the package itself imports no torch: scripts/fetch_training_photos.py stays light
+    from torch.utils.data import Dataset
 
 DATASET_TYPES = ("megadepth", "scannet", "homography", "synthetic")
 
