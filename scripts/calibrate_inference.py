@@ -50,8 +50,8 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     from affineformer.errors import UserError
-    from affineformer.evaluation.benchmarks import SyntheticHomography, SyntheticPose
     from affineformer.evaluation.runner import EvalConfig, evaluate
+    from affineformer.evaluation.synthetic import SyntheticHomography, SyntheticPose
     from affineformer.inference import PREWARP_MODES as MODES
     from affineformer.inference.prewarp import rematch
     from affineformer.methods.base import as_result, to_tensor

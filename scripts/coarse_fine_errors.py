@@ -31,7 +31,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--passes", type=int, default=None, help="refinement passes (fine_iterations)")
     args = ap.parse_args(argv)
     from affineformer import build_model
-    from affineformer.evaluation.benchmarks import SyntheticHomography
+    from affineformer.evaluation.synthetic import SyntheticHomography
     from affineformer.geometry import apply_homography
     from affineformer.methods.base import to_tensor
 

@@ -11,16 +11,10 @@ import pytest
 from affineformer import cli
 from affineformer.errors import UserError
 from affineformer.evaluation import metrics
-from affineformer.evaluation.benchmarks import (
-    HPatches,
-    MegaDepth1500,
-    PosePair,
-    ScanNet1500,
-    SyntheticHomography,
-    resize_scale_matrix,
-    subsample,
-)
+from affineformer.evaluation.benchmarks import PosePair, resize_scale_matrix, subsample
+from affineformer.evaluation.readers import HPatches, MegaDepth1500, ScanNet1500
 from affineformer.evaluation.runner import EvalConfig, MethodRecord, evaluate, evaluate_pair, save_results
+from affineformer.evaluation.synthetic import SyntheticHomography
 from affineformer.methods import build_method
 
 
@@ -376,7 +370,7 @@ def test_homography_transfer_error_and_correct_count():
 def test_image_list_data_root_skips_masks(tmp_path):
     import cv2
 
-    from affineformer.evaluation.benchmarks import image_files
+    from affineformer.evaluation.synthetic import image_files
 
     (tmp_path / "p").mkdir()
     for name in ("a.jpg", "b.jpg", "b_mask.png"):

@@ -241,7 +241,7 @@ def test_shipped_light_weights_match_a_known_homography():
     """The shipped weights have learned to match: on a held-out texture collage under a mild known
     homography (never trained on: "val" textures), most matches land within 3 px of the truth."""
     from affineformer.data.homography import make_homography_pair
-    from affineformer.evaluation.benchmarks import graded_homography_kwargs, texture_collage
+    from affineformer.evaluation.synthetic import graded_homography_kwargs, texture_collage
     from affineformer.geometry import homography_transfer_error
 
     rng = np.random.default_rng(7)

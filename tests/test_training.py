@@ -70,7 +70,7 @@ def test_config_base_merges_mappings_and_replaces_lists(tmp_path):
 def test_stage2_covers_the_viewpoint_range_of_the_synthetic_benchmarks():
     """The second stage of the shipped weights trains on the whole graded range the synthetic
     benchmarks evaluate (their hardest pair: 45 degrees, x2 scale; scene difficulty 1)."""
-    from affineformer.evaluation.benchmarks import graded_homography_kwargs
+    from affineformer.evaluation.synthetic import graded_homography_kwargs
 
     cfg = load_config(REPO / "configs/synthetic-light-stage2.yaml")
     hardest = graded_homography_kwargs(1.0)

@@ -117,8 +117,9 @@ def register(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..errors import UserError
-    from ..evaluation.benchmarks import SYNTHETIC_DEFAULT_MAX_PAIRS, build_benchmark
+    from ..evaluation.benchmarks import build_benchmark
     from ..evaluation.runner import EvalConfig, evaluate, format_table, save_results
+    from ..evaluation.synthetic import SYNTHETIC_DEFAULT_MAX_PAIRS
     from ..methods import METHOD_NAMES, build_method
     from ..ransac import poselib_available
 
