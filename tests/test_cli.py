@@ -204,3 +204,35 @@ def test_prewarp_option(tmp_path, images, capsys):
         run_match(a, b, tmp_path / "n.npz", "--prewarp", "projective")
     assert exc.value.code == 2 and "invalid choice: 'projective'" in capsys.readouterr().err
     assert not (tmp_path / "n.npz").exists()
+
+
+@pytest.mark.parametrize(
+    ("exc", "code", "start"),
+    [
+        (RuntimeError("shape mismatch in a kernel"), 1, "internal error: RuntimeError: shape mismatch"),
+        (PermissionError(13, "Permission denied", "/root/o.npz"), 2, "error: Permission denied: /root/o.npz"),
+        (OSError(28, "No space left on device"), 2, "error: No space left on device"),
+        (MemoryError(), 2, "error: out of memory"),
+    ],
+)
+def test_every_failure_is_one_line(monkeypatch, capsys, exc, code, start):
+    """Beyond UserError: what a user can cause gets ``error: ...`` and exit 2, a bug one
+    ``internal error`` line and exit 1; never a traceback unless ``--debug`` asks for it."""
+    from affineformer.commands import match
+
+    def boom(args):
+        raise exc
+
+    real = match.register
+
+    def register(sub):
+        real(sub)
+        sub.choices["match"].set_defaults(func=boom)
+
+    monkeypatch.setattr(match, "register", register)
+    assert main(["match", "a.png", "b.png", "-o", "x.npz"]) == code
+    err = capsys.readouterr().err
+    assert err.startswith(start) and err.count("\n") == 1 and "Traceback" not in err
+    if code == 1:
+        with pytest.raises(RuntimeError, match="shape mismatch"):
+            main(["--debug", "match", "a.png", "b.png", "-o", "x.npz"])
