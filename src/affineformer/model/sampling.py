@@ -31,6 +31,30 @@ def sample_map(feat: torch.Tensor, pos: torch.Tensor, mode: str = "bilinear") ->
     return F.grid_sample(feat, grid, mode=mode, padding_mode="zeros", align_corners=False)
 
 
+def sample_points(feat: torch.Tensor, b_ids: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
+    """Bilinearly read points of a batch of maps, each point from its own batch element.
+
+    The same bilinear weights as :func:`sample_map` (zeros outside the map), computed in the dtype of
+    ``pos`` (keep it fp32: positions and weights are geometry) and applied to gathered feature rows, so
+    there is no loop over the batch and no data-dependent control flow.
+
+    Args: ``feat`` (B, C, H, W); ``b_ids`` (K,) long; ``pos`` (K, P, 2) grid coordinates of ``feat``.
+    Returns: ``(K, P, C)`` in ``feat``'s dtype.
+    """
+    b, c, h, w = feat.shape
+    rows = feat.permute(0, 2, 3, 1).reshape(b * h * w, c)  # a view for channels-last maps
+    x, y = pos[..., 0], pos[..., 1]
+    x0, y0 = torch.floor(x), torch.floor(y)
+    out = feat.new_zeros(*pos.shape[:-1], c)
+    for dx, dy in ((0, 0), (1, 0), (0, 1), (1, 1)):  # the four bilinear taps
+        xi, yi = x0 + dx, y0 + dy
+        weight = (1.0 - (x - xi).abs()) * (1.0 - (y - yi).abs())
+        inside = (xi >= 0) & (xi <= w - 1) & (yi >= 0) & (yi <= h - 1)
+        index = (b_ids[:, None] * h + yi.clamp(0, h - 1).long()) * w + xi.clamp(0, w - 1).long()
+        out = out + rows[index] * (weight * inside).to(feat.dtype)[..., None]
+    return out
+
+
 def sample_windows(feat: torch.Tensor, b_ids: torch.Tensor, centers: torch.Tensor, w: int) -> torch.Tensor:
     """Bilinearly read ``w x w`` windows of unit spacing around points of a batch of maps.
 
@@ -38,10 +62,4 @@ def sample_windows(feat: torch.Tensor, b_ids: torch.Tensor, centers: torch.Tenso
     centres in grid coordinates of ``feat``.
     Returns: ``(K, w*w, C)`` (row-major window order).
     """
-    k, c = centers.shape[0], feat.shape[1]
-    pos = centers[:, None, :] + patch_offsets(w, feat.device)  # (K, w*w, 2)
-    out = feat.new_zeros(k, w * w, c)
-    for bi in torch.unique(b_ids).tolist():  # loop over the batch only
-        sel = (b_ids == bi).nonzero(as_tuple=True)[0]
-        out[sel] = sample_map(feat[bi : bi + 1], pos[sel][None])[0].permute(1, 2, 0)  # (k, w*w, C)
-    return out
+    return sample_points(feat, b_ids, centers[:, None, :] + patch_offsets(w, feat.device))
