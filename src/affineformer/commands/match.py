@@ -81,7 +81,7 @@ def weights_arg(value: str) -> str | None:
 
 
 def build_matcher(args: argparse.Namespace):
-    """A :class:`~affineformer.api.Matcher` from the shared options; model warnings become one-line notes."""
+    """A :class:`~affineformer.Matcher` from the shared options; model warnings become one-line notes."""
     import sys
     import warnings
 

@@ -105,7 +105,7 @@ def _tuplify(value: Any) -> Any:
 
 @dataclass(frozen=True)
 class ModelSection:
-    """``variant`` ("light" | "full") plus overrides of :class:`affineformer.config.ModelConfig`."""
+    """``variant`` ("light" | "full") plus overrides of :class:`affineformer.model.ModelConfig`."""
 
     variant: str = "light"
     overrides: dict = field(default_factory=dict)

@@ -1,7 +1,7 @@
 """Data loading for training: datasets named in the config, mixed by weight, one dataset per batch.
 
 Batches never mix datasets, so a batch is either all-homography or all-depth (what
-:func:`affineformer.supervision.warp_points` dispatches on) and datasets may use different sizes.
+:func:`affineformer.training.supervision.warp_points` dispatches on) and datasets may use different sizes.
 Under DDP each rank draws its own batches (seeded by rank and epoch); Lightning's distributed
 sampler is therefore switched off (``use_distributed_sampler=False``).
 """

@@ -169,7 +169,7 @@ def flow_nll(
 def flow_loss(flows: list[dict], flow_gt: dict) -> torch.Tensor:
     """``L_flow`` (eq. 16 with the supplement's form): the flow NLL averaged over every valid 1/32
     cell of both directions and of every cross block's prediction (``flows`` as in
-    docs/conventions.md; ``flow_gt`` from :func:`affineformer.supervision.flow_ground_truth`)."""
+    docs/conventions.md; ``flow_gt`` from :func:`affineformer.training.supervision.flow_ground_truth`)."""
     if not flows:
         raise ValueError("flow loss needs at least one flow prediction")
     total, count = None, None
@@ -210,8 +210,8 @@ def total_loss(
 
     Args:
         feats: ``model.extract`` output (``conf_matrix``, ``sim_matrix``, ``flows``, ``hw1_c``, masks).
-        coarse_gt: :func:`~affineformer.supervision.coarse_ground_truth` (with ``conf_matrix_gt``).
-        flow_gt: :func:`~affineformer.supervision.flow_ground_truth` (needed when ``cfg.flow``).
+        coarse_gt: :func:`~affineformer.training.supervision.coarse_ground_truth` (with ``conf_matrix_gt``).
+        flow_gt: :func:`~affineformer.training.supervision.flow_ground_truth` (needed when ``cfg.flow``).
         fine: dict with ``offset``, ``offset_gt`` ``(K, 2)`` and ``valid`` ``(K,)`` (when ``cfg.fine``).
 
     Returns:

@@ -49,8 +49,8 @@ class AffineFormerModule(L.LightningModule):
     """Trains :class:`~affineformer.model.AffineFormer` with the losses of Sec. 3.5.
 
     Args:
-        model_config: :class:`~affineformer.config.ModelConfig` fields as a dict (``variant`` included).
-        loss: :class:`~affineformer.losses.LossConfig` fields. optim: ``OptimSection`` fields.
+        model_config: :class:`~affineformer.model.ModelConfig` fields as a dict (``variant`` included).
+        loss: :class:`~affineformer.training.losses.LossConfig` fields. optim: ``OptimSection`` fields.
         steps_per_epoch: optimizer steps per epoch for epoch-valued schedule settings (None: from the
             trainer's data module or dataloader).
 
