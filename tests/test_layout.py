@@ -67,3 +67,15 @@ def test_sample_pair_gives_the_same_matches_as_before_the_move(tmp_path):
     err = homography_transfer_error(np.loadtxt(ASSETS / "sample_H_0to1.txt"), k0, k1)
     assert len(k0) == 2573
     assert int(np.sum(err < 3)) == 2559
+
+
+def test_public_names_stay_where_users_import_them():
+    import affineformer
+    from affineformer.inference.matcher import Matcher, MatchResult
+    from affineformer.model import AffineFormer
+    from affineformer.weights import build_model
+
+    assert affineformer.Matcher is Matcher and affineformer.MatchResult is MatchResult
+    assert affineformer.build_model is build_model
+    net = affineformer.build_model("light", weights=None)
+    assert isinstance(net, AffineFormer) and not net.training
