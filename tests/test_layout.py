@@ -56,12 +56,12 @@ def test_training_imports_the_network_never_the_reverse():
 
 def test_sample_pair_gives_the_same_matches_as_before_the_move(tmp_path):
     """``affineformer match`` on the bundled pair with the shipped defaults (threshold 0.01, four
-    refinement passes, homography prewarp). Before the network moved into affineformer.model and the
-    prewarp into the matcher layer: 2573 matches, 2559 within 3 px of the pair's homography."""
+    refinement passes, homography prewarp) in fp32, the only precision there was. Before the network
+    moved into affineformer.model and the prewarp into the matcher layer: 2573 matches, 2559 within
+    3 px of the pair's homography."""
     out = tmp_path / "m.npz"
-    assert main([
-        "match", str(ASSETS / "sample0.jpg"), str(ASSETS / "sample1.jpg"), "-o", str(out), "--device", "cpu"
-    ]) == 0
+    pair = [str(ASSETS / "sample0.jpg"), str(ASSETS / "sample1.jpg")]
+    assert main(["match", *pair, "-o", str(out), "--device", "cpu", "--precision", "fp32"]) == 0
     res = np.load(out)
     k0, k1 = res["keypoints0"].astype(np.float64), res["keypoints1"].astype(np.float64)
     err = homography_transfer_error(np.loadtxt(ASSETS / "sample_H_0to1.txt"), k0, k1)

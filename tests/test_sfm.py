@@ -314,14 +314,21 @@ def test_match_cache_key_follows_the_weights_file(tmp_path):
 
     w = tmp_path / "w.safetensors"
     w.write_bytes(b"weights")
-    args = argparse.Namespace(variant="light", weights=str(w), max_size=None, threshold=None, prewarp=None)
+    args = argparse.Namespace(
+        variant="light", weights=str(w), max_size=None, threshold=None, prewarp=None, precision="fp32",
+        device="cpu",
+    )
     before = matcher_settings(args)
     os.utime(w, (1, 1))
     assert matcher_settings(args) != before
     touched = matcher_settings(args)
     args.prewarp = "similarity"  # an explicit prewarp changes what is matched
     assert matcher_settings(args) != touched
+    prewarped = matcher_settings(args)
+    args.precision = "bf16"  # and so does the precision
+    assert matcher_settings(args) != prewarped
     shipped = argparse.Namespace(
-        variant="light", weights="default", max_size=None, threshold=None, prewarp=None
+        variant="light", weights="default", max_size=None, threshold=None, prewarp=None, precision="auto",
+        device="cpu",
     )
     assert "affineformer-light.safetensors" in matcher_settings(shipped)

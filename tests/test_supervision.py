@@ -167,3 +167,36 @@ def test_fine_gt_offsets_and_window_limit():
     gt = coarse_ground_truth(batch, (8, 8), (8, 8))
     i = 1 * 8 + 1
     assert gt["matches0"][0, i].item() == 1 * 8 + 2
+
+
+def _gt_all(batch: dict, hw: tuple[int, int]) -> tuple[dict, dict, torch.Tensor, torch.Tensor]:
+    from affineformer.model.refinement import cell_centers_px
+
+    coarse = coarse_ground_truth(batch, hw, hw, dense=False)
+    flow = flow_ground_truth(batch, hw, hw)
+    kp0 = cell_centers_px(coarse["i_ids"], hw[1])
+    c1 = cell_centers_px(coarse["j_ids"], hw[1])
+    offset, valid = fine_ground_truth(batch, coarse["b_ids"], kp0, c1)
+    return coarse, flow, offset, valid
+
+
+def test_ground_truth_under_bf16_autocast_equals_fp32():
+    """Training under bf16-mixed must see the fp32 targets: identical coarse matches, fine and flow
+    targets within 1e-3 px, on a rendered 3-D scene (depth path) and a homography, at 832 x 640."""
+    from affineformer.data import build_dataset
+
+    s = build_dataset("synthetic", length=1, seed=3, size=(832, 640), difficulty=0.8)[0]
+    depth = {k: (v[None] if torch.is_tensor(v) else v) for k, v in s.items()}
+    H = torch.tensor([[0.9, 0.12, 40.0], [-0.08, 1.1, 12.0], [1e-4, -5e-5, 1.0]])
+    for batch in (depth, homography_batch(H, 640, 832)):
+        hw = (640 // 8, 832 // 8)
+        ref = _gt_all(batch, hw)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            low = _gt_all(batch, hw)
+        assert len(ref[0]["i_ids"]) > 1000
+        assert _pairs(ref[0]) == _pairs(low[0])
+        assert torch.equal(ref[3], low[3])
+        assert float((ref[2] - low[2]).abs().max()) * 4.0 < 1e-3  # offsets are in units of R = 4 px
+        for k in ("flow0", "flow1"):
+            assert low[1][k].dtype == torch.float32
+            assert float((ref[1][k] - low[1][k]).abs().max()) * 8.0 < 1e-3  # 1/8-grid units

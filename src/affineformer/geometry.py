@@ -10,6 +10,17 @@ import numpy as np
 import torch
 
 
+def no_autocast(device: torch.device | str) -> torch.autocast:
+    """A region where autocast is off, so geometry runs in the dtype of its inputs (fp32).
+
+    Precision policy (docs/design.md, "Mixed precision"): under bf16/fp16 autocast the features and the
+    matmul-heavy layers run in the low dtype, while coordinates, ground truth, losses, the flow
+    expectation, the affine fit and its application, sampling positions and weights, keypoints, the
+    similarity logits and the dual softmax are computed in fp32 inside such regions.
+    """
+    return torch.autocast(device_type=torch.device(device).type, enabled=False)
+
+
 def grid_to_pixel(g: torch.Tensor, stride: int) -> torch.Tensor:
     """Grid coordinates (any shape) of a stride-``stride`` grid -> pixel coordinates."""
     return g * stride + (stride - 1) / 2.0

@@ -11,6 +11,10 @@ coarse matches and refinement passes than the paper's single pass, and a second,
 the pair needs one); its cost depends on the pair, so measure it on a real one (``--images sample``:
 the bundled sample pair, resized).
 
+A name ending in ``@bf16`` or ``@fp16`` runs that model under autocast to that dtype (AffineFormer keeps
+its geometry in fp32, docs/design.md "Mixed precision"); kornia's LoFTR under the same autocast is the
+like-for-like baseline. ``--precisions fp32,bf16`` adds every model in every listed precision.
+
 Run: ``python benchmarks/cost.py`` or ``affineformer bench cost``.
 """
 
@@ -52,36 +56,64 @@ class ShippedMatcher(torch.nn.Module):
     inference defaults inside the matcher layer (:class:`affineformer.Matcher`, prewarp included),
     on the given images without resizing. ``forward`` takes the batch of :func:`make_batch`."""
 
-    def __init__(self, variant: str) -> None:
+    def __init__(self, variant: str, precision: str = "fp32") -> None:
         super().__init__()
         from affineformer.inference.matcher import Matcher
 
-        self.matcher = Matcher(variant, weights="default", device="cpu", max_size=0)
+        self.matcher = Matcher(variant, weights="default", device="cpu", max_size=0, precision=precision)
         self.network = self.matcher.model  # registered, so that parameters() counts it
 
     def forward(self, batch: dict):
         return self.matcher.match(batch["image0"], batch["image1"])
 
 
+class Autocast(torch.nn.Module):
+    """``model`` run under autocast to ``precision`` ("bf16" or "fp16") on the CPU."""
+
+    def __init__(self, model: torch.nn.Module, precision: str) -> None:
+        super().__init__()
+        self.model, self.precision = model, precision
+
+    def forward(self, batch: dict):
+        from affineformer.runtime import autocast
+
+        with autocast(self.precision, "cpu"):
+            return self.model(batch)
+
+
+def split_precision(name: str) -> tuple[str, str]:
+    """``"model@bf16"`` -> ``("model", "bf16")``; no suffix -> fp32."""
+    base, _, precision = name.partition("@")
+    precision = precision or "fp32"
+    if precision not in ("fp32", "bf16", "fp16"):
+        raise UserError(f"unknown precision {precision!r} in model {name!r}: use @fp32, @bf16 or @fp16")
+    return base, precision
+
+
 def make_model(name: str) -> torch.nn.Module:
     """``affineformer-{full,light}`` (random weights, the paper's settings), the same with
-    :data:`SHIPPED` appended (the package's weights and defaults), or one of :data:`BASELINES`."""
-    if name in BASELINES:
+    :data:`SHIPPED` appended (the package's weights and defaults), or one of :data:`BASELINES`; any of
+    them with ``@bf16`` / ``@fp16`` appended (autocast)."""
+    from affineformer.model import PRESETS
+
+    base, precision = split_precision(name)
+    if base in BASELINES:
         from kornia.feature import LoFTR
 
         model = LoFTR(pretrained=None).eval()
-        return model.to(memory_format=torch.channels_last) if "channels-last" in name else model
-    from affineformer.model import PRESETS
-    from affineformer.weights import build_model
-
-    parts = name.removesuffix(SHIPPED).split("-")
+        model = model.to(memory_format=torch.channels_last) if "channels-last" in base else model
+        return model if precision == "fp32" else Autocast(model, precision).eval()
+    parts = base.removesuffix(SHIPPED).split("-")
     if len(parts) != 2 or parts[0] != "affineformer" or parts[1] not in PRESETS:
         names = ", ".join(f"affineformer-{v}" for v in PRESETS)
         raise UserError(f"unknown model {name!r}: use {names} (either with {SHIPPED!r} appended) "
-                        f"or one of {', '.join(BASELINES)}")
-    if name.endswith(SHIPPED):
-        return ShippedMatcher(parts[1]).eval()
-    return build_model(parts[1], weights=None).eval()
+                        f"or one of {', '.join(BASELINES)}, optionally with @bf16 or @fp16")
+    if base.endswith(SHIPPED):  # the matcher layer applies the precision itself, as for a user
+        return ShippedMatcher(parts[1], precision).eval()
+    from affineformer.weights import build_model
+
+    model = build_model(parts[1], weights=None).eval()
+    return model if precision == "fp32" else Autocast(model, precision).eval()
 
 
 def make_batch(h: int, w: int, seed: int = 0, images: str = "noise") -> dict:
@@ -163,9 +195,11 @@ def run(
                 t0 = time.perf_counter()
                 m(batch)
                 times[n].append(time.perf_counter() - t0)
+    ratio_to = {"latency_vs_loftr": BASELINES[0], "latency_vs_loftr_cl": BASELINES[1],
+                "latency_vs_loftr_bf16": f"{BASELINES[0]}@bf16"}
     for n in models:
         rows[n]["latency_ms"] = 1000 * statistics.median(times[n])
-        for base, key in zip(BASELINES, ("latency_vs_loftr", "latency_vs_loftr_cl"), strict=True):
+        for key, base in ratio_to.items():
             if base in times:
                 rows[n][key] = statistics.median(times[n]) / statistics.median(times[base])
         if memory:
@@ -178,7 +212,7 @@ def format_table(rows: list[dict], latency_hw: tuple[int, int]) -> str:
     head = "| model | " + " | ".join(keys) + " | paper params (M) | paper G MACs @1152 |"
     lines = [head, "|" + "---|" * (len(keys) + 3)]
     for r in rows:
-        p = PAPER.get(r["model"].replace(" channels-last", ""), {})
+        p = PAPER.get(split_precision(r["model"])[0].replace(" channels-last", ""), {})
         vals = [f"{r[k]:.3g}" if isinstance(r[k], float) else str(r[k]) for k in keys]
         lines.append(
             f"| {r['model']} | "
@@ -203,6 +237,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", default=None, help="also write the rows to this JSON file")
     ap.add_argument("--images", default="noise", choices=IMAGES,
                     help="input pair: uniform noise, or the bundled sample pair resized")
+    ap.add_argument("--precisions", default="fp32",
+                    help="comma-separated: run every model of --models in each (fp32, bf16, fp16)")
     args = ap.parse_args(argv)
 
     def hw(s: str) -> tuple[int, int]:
@@ -210,8 +246,13 @@ def main(argv: list[str] | None = None) -> int:
         return h, w
 
     try:
+        names = [m.strip() for m in args.models.split(",")]
+        precisions = [p.strip() for p in args.precisions.split(",")]
+        for p in precisions:
+            split_precision(f"x@{p}")  # one-line error for an unknown precision
+        names = [n if p == "fp32" else f"{n}@{p}" for p in precisions for n in names]
         rows = run(
-            [m.strip() for m in args.models.split(",")],
+            names,
             args.repeats,
             hw(args.latency_size),
             [hw(s) for s in args.flops_sizes.split(",")],

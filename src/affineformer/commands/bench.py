@@ -33,6 +33,7 @@ _COST_OPTIONS = (
     ("--no-memory", {"action": "store_true", "help": "skip the peak-memory subprocesses"}),
     ("--json", {"help": "also write the rows to this JSON file"}),
     ("--images", {"choices": COST_IMAGES, "help": "input: noise (default) or the sample pair"}),
+    ("--precisions", {"help": "comma-separated fp32, bf16, fp16: every model in each (default fp32)"}),
 )
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from ..inference import PREWARP_MODES
+from .match import add_precision_argument
 
 POSE_EPILOG = """\
 Every method goes through the same pairs, resizing and estimator; the table shows pose AUC@5/10/20
@@ -66,6 +67,7 @@ def _add_common(p: argparse.ArgumentParser, benchmarks: tuple[str, ...]) -> None
         help="AffineFormer two-pass mode (default: the weights' validated value; "
         "'none' = the paper's single pass)",
     )
+    add_precision_argument(p)
     p.add_argument("--loftr-weights", default=None, help="kornia LoFTR checkpoint (enables method 'loftr')")
     p.add_argument("--max-keypoints", type=int, default=None, help="keypoint budget of the sparse methods")
     p.add_argument(
@@ -155,6 +157,7 @@ def run(args: argparse.Namespace) -> int:
         "variant": args.variant,
         "weights": weights,
         "prewarp": args.prewarp,
+        "precision": args.precision,
         "loftr_weights": args.loftr_weights,
         "max_keypoints": args.max_keypoints,
         "device": args.device,
@@ -167,6 +170,7 @@ def run(args: argparse.Namespace) -> int:
         "variant": args.variant,
         "weights": args.weights,
         "prewarp": args.prewarp,
+        "precision": next((m.matcher.precision for m in methods if hasattr(m, "matcher")), args.precision),
         "max_keypoints": args.max_keypoints,
         "device": args.device,
     }

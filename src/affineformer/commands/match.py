@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from ..inference import PREWARP_MODES
+from ..runtime import PRECISIONS
 
 EPILOG = """\
 examples:
@@ -63,6 +64,7 @@ def add_matcher_arguments(p: argparse.ArgumentParser) -> None:
         help="longest image side seen by the network (default 1600; 0 = never resize)",
     )
     p.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:N or mps (default auto)")
+    add_precision_argument(p)
     p.add_argument(
         "--threshold",
         type=float,
@@ -73,6 +75,17 @@ def add_matcher_arguments(p: argparse.ArgumentParser) -> None:
         choices=PREWARP_MODES,
         help="two-pass matching: warp one image by this transform fitted to a first pass, match again "
         "(default: the weights' validated value, none without one; docs/design.md)",
+    )
+
+
+def add_precision_argument(p: argparse.ArgumentParser) -> None:
+    """``--precision``, shared by every command that runs the network."""
+    p.add_argument(
+        "--precision",
+        choices=PRECISIONS,
+        default="auto",
+        help="network precision: auto (bf16 where the device has fast bf16 units, fp32 elsewhere), fp32, "
+        "bf16 or fp16 autocast; geometry stays fp32 (default auto)",
     )
 
 
@@ -96,6 +109,7 @@ def build_matcher(args: argparse.Namespace):
             max_size=args.max_size,
             threshold=args.threshold,
             prewarp=args.prewarp,
+            precision=args.precision,
         )
     for w in caught:
         print(f"warning: {str(w.message).splitlines()[0]}", file=sys.stderr)
@@ -138,5 +152,6 @@ def run(args: argparse.Namespace) -> int:
             plot_matches(images[0], images[1], result, args.plot)
         if args.plot_affine:
             plot_affine(images[0], images[1], result, args.plot_affine)
-    print(f"{result.summary()} in {elapsed:.2f} s on {matcher.device.type} -> {args.output}")
+    where = f"{matcher.device.type} ({matcher.precision})"
+    print(f"{result.summary()} in {elapsed:.2f} s on {where} -> {args.output}")
     return 0

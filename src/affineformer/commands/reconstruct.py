@@ -121,10 +121,12 @@ def run(args: argparse.Namespace) -> int:
 
 
 def matcher_settings(args: argparse.Namespace) -> str:
-    """The options that change the matches (the cache key); the device is deliberately not one."""
+    """The options that change the matches (the cache key); the device is deliberately not one, the
+    precision it resolves to is."""
     import json
     import os
 
+    from ..runtime import resolve_device, resolve_precision
     from ..weights import default_weights_path
 
     weights = args.weights
@@ -144,6 +146,7 @@ def matcher_settings(args: argparse.Namespace) -> str:
             "max_size": args.max_size,
             "threshold": args.threshold,
             "prewarp": args.prewarp,
+            "precision": resolve_precision(args.precision, resolve_device(args.device)),
         },
         sort_keys=True,
     )

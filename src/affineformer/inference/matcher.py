@@ -149,6 +149,10 @@ class Matcher:
         prewarp: two-pass matching mode of :mod:`affineformer.inference.prewarp` ("none",
             "similarity", "affine", "homography"; None: the weights' validated default, "none"
             without one).
+        precision: "auto" (bf16 on CPUs with AMX / AVX512-BF16 and on CUDA GPUs with bf16, fp32
+            elsewhere), "fp32", "bf16" or "fp16": autocast of the network's features and matmul-heavy
+            layers; geometry (keypoints, logits, sampling positions) stays fp32. The resolved value is
+            :attr:`precision`.
     """
 
     def __init__(
@@ -159,10 +163,11 @@ class Matcher:
         max_size: int | None = None,
         threshold: float | None = None,
         prewarp: str | None = None,
+        precision: str = "auto",
     ) -> None:
         import torch
 
-        from ..runtime import resolve_device
+        from ..runtime import resolve_device, resolve_precision
         from ..weights import build_model, matcher_defaults
 
         if max_size is not None and max_size != 0 and max_size < 8:
@@ -171,6 +176,7 @@ class Matcher:
             raise UserError(f"prewarp must be one of {', '.join(PREWARP_MODES)}, got {prewarp!r}")
         # the threshold's range is checked with the other network options (ModelConfig.replace)
         self.device = resolve_device(device)
+        self.precision = resolve_precision(precision, self.device)
         self.max_size = max_size
         overrides = {} if threshold is None else {"match_threshold": float(threshold)}
         with torch.random.fork_rng(devices=[]):
@@ -285,6 +291,7 @@ class Matcher:
     ) -> list[MatchResult]:
         import torch
 
+        from ..runtime import autocast
         from .prewarp import rematch
 
         batch: dict[str, torch.Tensor] = {}
@@ -299,7 +306,7 @@ class Matcher:
                 mask[b, : im.shape[0], : im.shape[1]] = True
             batch[f"image{side}"] = torch.from_numpy(tensor).to(self.device)
             batch[f"mask{side}"] = torch.from_numpy(mask).to(self.device)
-        with torch.inference_mode():
+        with torch.inference_mode(), autocast(self.precision, self.device):
             out = self.model(batch, return_intermediates=with_intermediates)
         b_ids = out["batch_indexes"]
         results = []
@@ -308,7 +315,7 @@ class Matcher:
             pair = {k: out[k][sel] for k in ("keypoints0", "keypoints1", "confidence")}
             if self.prewarp != "none":  # the second pass runs on the pair at its own size
                 (h0, w0), (h1, w1) = im0.image.shape, im1.image.shape
-                with torch.inference_mode():
+                with torch.inference_mode(), autocast(self.precision, self.device):
                     second = rematch(
                         self.model,
                         batch["image0"][b : b + 1, :, :h0, :w0],

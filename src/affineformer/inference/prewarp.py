@@ -32,7 +32,7 @@ import numpy as np
 import torch
 
 from .. import ransac
-from ..geometry import apply_homography, clamp_to_image, image_corners
+from ..geometry import apply_homography, clamp_to_image, image_corners, no_autocast
 from . import PREWARP_MODES as MODES
 
 #: Fewest first-pass matches from which a transform is fitted.
@@ -102,8 +102,9 @@ def warp(image: torch.Tensor, valid: torch.Tensor, T: np.ndarray, size: tuple[in
     from kornia.geometry.transform import warp_perspective
 
     M = torch.as_tensor(T, dtype=torch.float32, device=image.device)[None]
-    out = warp_perspective(image.float(), M, size, mode="bilinear", align_corners=True)
-    mask = warp_perspective(valid[:, None].float(), M, size, mode="bilinear", align_corners=True)[:, 0]
+    with no_autocast(image.device):  # the warp is geometry: fp32 also when the network runs in bf16
+        out = warp_perspective(image.float(), M, size, mode="bilinear", align_corners=True)
+        mask = warp_perspective(valid[:, None].float(), M, size, mode="bilinear", align_corners=True)[:, 0]
     # destination pixels whose source lies beyond the horizon (homogeneous w <= 0, where a projective
     # map folds over) or at infinity are invalid, whatever the resampling made of them
     h, w = size

@@ -3,8 +3,8 @@
 ``build_method(name, **options)`` returns an object with ``name`` and
 ``match(image0, image1) -> (keypoints0 (K, 2), keypoints1 (K, 2), scores (K,))`` in pixels of the given
 grayscale images. Names: see :data:`METHOD_NAMES`. Options (all optional): ``variant``,
-``weights`` and ``prewarp`` (affineformer), ``loftr_weights`` (loftr, required), ``max_keypoints``,
-``device``.
+``weights``, ``prewarp`` and ``precision`` (affineformer), ``loftr_weights`` (loftr, required),
+``max_keypoints``, ``device``.
 """
 
 from __future__ import annotations
@@ -50,7 +50,11 @@ def build_method(name: str, **options: Any) -> Method:
         from .affineformer import AffineFormerMatcher
 
         return AffineFormerMatcher(
-            options.get("variant", "light"), options.get("weights", "default"), device, options.get("prewarp")
+            options.get("variant", "light"),
+            options.get("weights", "default"),
+            device,
+            options.get("prewarp"),
+            options.get("precision", "auto"),
         )
     if key == "xfeat":
         from .learned import XFeatMatcher

@@ -10,7 +10,8 @@ from .base import MatchResult, as_result, check_gray
 class AffineFormerMatcher:
     """AffineFormer (``variant`` "light" or "full"; ``weights`` "default", None for random
     initialisation, or a checkpoint path; ``prewarp`` a mode of :mod:`affineformer.inference.prewarp`,
-    None for the weights' default) on one image pair at the given resolution (no resizing).
+    None for the weights' default; ``precision`` one of :data:`affineformer.runtime.PRECISIONS`) on one
+    image pair at the given resolution (no resizing).
 
     Keypoints are in pixels of the given images.
     """
@@ -23,10 +24,13 @@ class AffineFormerMatcher:
         weights: str | None = "default",
         device: str | None = None,
         prewarp: str | None = None,
+        precision: str = "auto",
     ) -> None:
         from ..inference.matcher import Matcher
 
-        self.matcher = Matcher(variant, weights=weights, device=device, max_size=0, prewarp=prewarp)
+        self.matcher = Matcher(
+            variant, weights=weights, device=device, max_size=0, prewarp=prewarp, precision=precision
+        )
         self.device = self.matcher.device
         self.variant, self.weights = variant, weights
 

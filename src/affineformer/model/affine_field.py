@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import torch
 
+from ..geometry import no_autocast
+
 
 def window_view(x: torch.Tensor, l: int) -> torch.Tensor:
     """``(B, H, W, ...)`` -> ``(B, H/l, W/l, l*l, ...)``: group non-overlapping ``l x l`` windows."""
@@ -122,7 +124,7 @@ def fit_affine_field(
     Returns:
         ``(B, H/l, W/l, 2, 3)`` affine field.
     """
-    with torch.autocast(device_type=dst.device.type, enabled=False):
+    with no_autocast(dst.device):
         dst = dst.float()
         if src.dim() == 3:
             src = src.unsqueeze(0).expand_as(dst)
@@ -150,7 +152,7 @@ def translation_field(src: torch.Tensor, dst: torch.Tensor, weight: torch.Tensor
 
     Same shapes as :func:`fit_affine_field`.
     """
-    with torch.autocast(device_type=dst.device.type, enabled=False):
+    with no_autocast(dst.device):
         dst = dst.float()
         if src.dim() == 3:
             src = src.unsqueeze(0).expand_as(dst)
@@ -161,5 +163,7 @@ def translation_field(src: torch.Tensor, dst: torch.Tensor, weight: torch.Tensor
 
 
 def apply_affine(aff: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
-    """``aff`` (..., 2, 3), ``pts`` (..., P, 2) -> (..., P, 2)."""
-    return pts @ aff[..., :2].transpose(-1, -2) + aff[..., 2].unsqueeze(-2)
+    """``aff`` (..., 2, 3), ``pts`` (..., P, 2) -> (..., P, 2), in fp32 (also under autocast)."""
+    with no_autocast(aff.device):
+        aff, pts = aff.float(), pts.float()
+        return pts @ aff[..., :2].transpose(-1, -2) + aff[..., 2].unsqueeze(-2)

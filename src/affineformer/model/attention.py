@@ -9,6 +9,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from ..geometry import no_autocast
+
 
 def masked_avg_pool(
     x: torch.Tensor, mask: torch.Tensor | None, k: int
@@ -64,10 +66,13 @@ class MultiHeadAttention(nn.Module):
         q, k, v = self._split(self.q(x)), self._split(self.k(y)), self._split(self.v(y))
         attn_mask = None if key_mask is None else key_mask[:, None, None, :]
         if need_weights:
-            logits = (q @ k.transpose(-1, -2)) * q.shape[-1] ** -0.5
-            if attn_mask is not None:
-                logits = logits.masked_fill(~attn_mask, torch.finfo(logits.dtype).min)
-            weights = logits.softmax(dim=-1)
+            # fp32 weights under autocast too: A_hat gives the flow's expected position (eq. 7); at 1/32
+            # this matrix is small
+            with no_autocast(q.device):
+                logits = (q.float() @ k.float().transpose(-1, -2)) * q.shape[-1] ** -0.5
+                if attn_mask is not None:
+                    logits = logits.masked_fill(~attn_mask, torch.finfo(logits.dtype).min)
+                weights = logits.softmax(dim=-1)
             out = weights.to(v.dtype) @ v
             a_hat = weights.mean(dim=1)
         else:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import torch
 import torch.nn as nn
 
-from ..geometry import grid_coordinates, grid_to_pixel
+from ..geometry import grid_coordinates, grid_to_pixel, no_autocast
 from .position_encoding import sinusoidal_embedding
 
 
@@ -55,7 +55,8 @@ class FlowHead(nn.Module):
         x_t = token_centers(*hw_t, self.pool, device=a_hat.device)  # (M, 2)
         p_t = sinusoidal_embedding(x_t, self.dim).to(a_hat.dtype)  # (M, D)
         agg = (a_hat @ p_t).transpose(1, 2).reshape(b, self.dim, h, w)
-        expected = (a_hat.float() @ x_t).reshape(b, h, w, 2)
+        with no_autocast(a_hat.device):  # the expected position is geometry: fp32 under autocast too
+            expected = (a_hat.float() @ x_t).reshape(b, h, w, 2)
         out = self.decoder(agg).permute(0, 2, 3, 1).float()
         u = expected + out[..., :2]
         log_sigma = out[..., 2:].clamp(-8.0, 8.0)

@@ -5,6 +5,8 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
+from ..geometry import no_autocast
+
 
 def similarity_matrix(
     feat0: torch.Tensor,
@@ -20,7 +22,8 @@ def similarity_matrix(
     (finite, so rows that are entirely masked give a uniform softmax rather than NaN).
     """
     c = feat0.shape[-1]
-    sim = torch.einsum("bnc,bmc->bnm", feat0.float(), feat1.float() * (temperature / c))
+    with no_autocast(feat0.device):  # fp32 logits under autocast too: they decide the matches
+        sim = torch.einsum("bnc,bmc->bnm", feat0.float(), feat1.float() * (temperature / c))
     if mask0 is not None and mask1 is not None and not (mask0.all() and mask1.all()):
         # in place, rows then columns: no second N x M buffer and no N x M bool mask (einsum's backward
         # needs its inputs only, so this is safe under autograd)

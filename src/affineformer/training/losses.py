@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import torch
 
 from ..errors import UserError
-from ..geometry import grid_coordinates
+from ..geometry import grid_coordinates, no_autocast
 
 
 @dataclass(frozen=True)
@@ -216,8 +216,14 @@ def total_loss(
 
     Returns:
         dict with ``loss`` and the unweighted terms ``loss_ce``, ``loss_f``, ``loss_cs``, ``loss_flow``
-        (only those switched on).
+        (only those switched on). Computed in fp32 also under autocast (the network's geometry outputs
+        are fp32 already, see :func:`affineformer.geometry.no_autocast`).
     """
+    with no_autocast(feats["conf_matrix"].device):
+        return _total_loss(cfg, feats, coarse_gt, flow_gt, fine)
+
+
+def _total_loss(cfg, feats, coarse_gt, flow_gt, fine) -> dict[str, torch.Tensor]:
     mask0_c, mask1_c = feats.get("mask0_c"), feats.get("mask1_c")
     terms: dict[str, torch.Tensor] = {}
     loss = None

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import torch
 
-from ..geometry import grid_coordinates, grid_to_pixel, pixel_to_grid
+from ..geometry import grid_coordinates, grid_to_pixel, no_autocast, pixel_to_grid
 
 COARSE_STRIDE = 8
 FLOW_STRIDE = 32
@@ -134,8 +134,14 @@ def warp_points(
     """Warp pixels ``(K, 2)`` of image ``src`` (0 or 1) of pairs ``b_ids`` into the other image.
 
     Dispatches on ``H_0to1`` in ``batch`` (homography) versus the depth path (``depth*``, ``K*``,
-    ``T_*``). Returns destination pixels ``(K, 2)`` and validity ``(K,)``.
+    ``T_*``). Returns destination pixels ``(K, 2)`` and validity ``(K,)``. Runs in fp32 (float64 for
+    homographies) also under autocast: every ground truth goes through here.
     """
+    with no_autocast(pts.device):
+        return _warp_points(batch, pts, b_ids, src)
+
+
+def _warp_points(batch: dict, pts: torch.Tensor, b_ids: torch.Tensor, src: int):
     dst = 1 - src
     mask_src, mask_dst = batch.get(f"mask{src}"), batch.get(f"mask{dst}")
     if "H_0to1" in batch:
