@@ -2,7 +2,13 @@
 
 import torch
 
-from affineformer.model.matching import dual_softmax, erode_mask, mutual_nearest_matches, similarity_matrix
+from affineformer.model.matching import (
+    dual_logsumexp,
+    dual_softmax,
+    erode_mask,
+    mutual_nearest_matches,
+    similarity_matrix,
+)
 
 
 def test_planted_permutation_is_recovered():
@@ -69,3 +75,38 @@ def test_inplace_dual_softmax_equals_out_of_place():
     buf = sim.masked_fill(~(m0[:, :, None] & m1[:, None, :]), torch.finfo(sim.dtype).min)
     out = dual_softmax(buf, m0, m1, inplace=True)
     assert out.data_ptr() == buf.data_ptr() and torch.allclose(out, ref, atol=1e-6)
+
+
+def test_dual_logsumexp_equals_torch_on_blocks_that_do_not_divide_the_rows():
+    torch.manual_seed(0)
+    sim = torch.randn(2, 150, 77) * 20.0
+    sim[0, :, :5] = torch.finfo(torch.float32).min  # masked columns, as similarity_matrix writes them
+    lse_r, lse_c = dual_logsumexp(sim, chunk=64)
+    torch.testing.assert_close(lse_r, torch.logsumexp(sim, 2, keepdim=True))
+    torch.testing.assert_close(lse_c, torch.logsumexp(sim, 1, keepdim=True))
+    # the in-place dual softmax built on it equals the autograd one
+    torch.testing.assert_close(dual_softmax(sim.clone(), inplace=True), dual_softmax(sim))
+
+
+def test_fused_maxima_equal_those_of_the_dense_assignment():
+    """dual_softmax_maxima (inference) gives the maxima, and so the matches, of the dense dual softmax,
+    masked pairs included."""
+    from affineformer.model.matching import assignment_maxima, dual_softmax_maxima
+
+    torch.manual_seed(1)
+    f0, f1 = torch.randn(2, 130, 32), torch.randn(2, 90, 32)
+    f1[:, :40] = f0[:, :40] + 0.05 * torch.randn(2, 40, 32)  # 40 true matches per pair
+    m0, m1 = torch.ones(2, 130, dtype=torch.bool), torch.ones(2, 90, dtype=torch.bool)
+    m0[1, 120:], m1[1, 80:] = False, False
+    sim = similarity_matrix(f0, f1, 10.0, m0, m1)
+    conf = dual_softmax(sim, m0, m1)
+    dense = assignment_maxima(conf)
+    fused = dual_softmax_maxima(sim.clone(), chunk=32)
+    torch.testing.assert_close(fused[0], dense[0])
+    assert torch.equal(fused[1], dense[1])
+    torch.testing.assert_close(fused[2], dense[2])
+    a = mutual_nearest_matches(conf, 0.1, (10, 13), (9, 10), m0, m1)
+    b = mutual_nearest_matches(fused, 0.1, (10, 13), (9, 10), m0, m1)
+    assert len(a["i_ids"]) >= 60
+    for k in a:
+        assert torch.equal(a[k], b[k]) if k != "scores" else torch.allclose(a[k], b[k])

@@ -256,3 +256,25 @@ def test_shipped_light_weights_match_a_known_homography():
     err = homography_transfer_error(part["H_0to1"], out["keypoints0"].double().numpy(),
                                     out["keypoints1"].double().numpy())
     assert len(err) >= 100 and np.mean(err < 3.0) > 0.8, (len(err), np.mean(err < 3.0))
+
+
+@pytest.mark.parametrize("variant", ["light", "full"])
+def test_folding_batchnorm_keeps_the_function(variant):
+    """Inference-time re-parametrisation: no BatchNorm left, same backbone outputs (BN statistics made
+    non-trivial first, so the fold has something to do)."""
+    import copy
+
+    torch.manual_seed(0)
+    net = build_model(variant, weights=None)
+    for m in net.modules():
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.uniform_(-0.5, 0.5)
+            m.running_var.uniform_(0.5, 2.0)
+            m.weight.data.uniform_(0.5, 1.5)
+            m.bias.data.uniform_(-0.2, 0.2)
+    folded = copy.deepcopy(net).fold_batchnorm()
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in folded.modules())
+    x = torch.rand(1, 1, 64, 96)
+    with torch.no_grad():
+        for a, b in zip(net.backbone(x), folded.backbone(x), strict=True):
+            torch.testing.assert_close(b, a, rtol=1e-4, atol=1e-4 * float(a.abs().max()))

@@ -132,16 +132,20 @@ def test_rematch_maps_second_pass_matches_back_into_the_original_images(rotated_
     a, b, H = rotated_pair
     if reverse:
         a, b, H = b, a, np.linalg.inv(H)
-    first = Matcher("light", device="cpu", max_size=0, prewarp="none").match(a, b)
-    two = Matcher("light", device="cpu", max_size=0, prewarp="similarity")
+    # fp32: the batching check below is exact there (bf16 kernels may round differently per batch size)
+    first = Matcher("light", device="cpu", max_size=0, prewarp="none", precision="fp32").match(a, b)
+    two = Matcher("light", device="cpu", max_size=0, prewarp="similarity", precision="fp32")
     second = two.match(a, b)
     err1 = homography_transfer_error(H, first.keypoints0, first.keypoints1)
     err2 = homography_transfer_error(H, second.keypoints0, second.keypoints1)
     assert len(err2) > len(err1) and np.mean(err2 < 3) > 0.8
     assert np.mean(err2 < 3) * len(err2) > np.mean(err1 < 3) * len(err1)
-    # batching: the same pair twice in one batch gives that pair's matches twice
+    # batching: the same pair twice in one batch gives that pair's matches twice (the same coarse
+    # matches; the refinement reads both pairs' maps in one stacked call, whose normalised positions
+    # round differently: 1e-4 px)
     for res in two.match_batch([(a, b), (a.copy(), b.copy())], batch_size=2):
-        np.testing.assert_array_equal(res.keypoints1, second.keypoints1)
+        np.testing.assert_allclose(res.keypoints0, second.keypoints0, atol=1e-3, rtol=0)
+        np.testing.assert_allclose(res.keypoints1, second.keypoints1, atol=1e-3, rtol=0)
 
 
 def test_rematch_keeps_the_first_pass_when_nothing_needs_warping(rotated_pair):
@@ -176,6 +180,29 @@ def test_rematch_runs_the_network_once_more_on_the_warped_pair(rotated_pair):
     err = homography_transfer_error(H, second["keypoints0"].numpy(), second["keypoints1"].numpy())
     assert np.mean(err < 3) > 0.8
     assert prewarp.rematch(counted, t0, t1, first, "none") is None and len(calls) == 1
+
+
+def test_second_pass_reuses_the_unwarped_images_backbone_features(rotated_pair):
+    """Given the first pass's backbone outputs, the second pass runs the backbone on the warped image
+    only, with the same matches as without them."""
+    from affineformer import build_model
+
+    a, b, _ = rotated_pair
+    network = build_model("light")
+    t0, t1 = torch.from_numpy(a)[None, None], torch.from_numpy(b)[None, None]
+    runs = []
+    network.backbone.register_forward_hook(lambda module, args, out: runs.append(args[0].shape[0]))
+    with torch.inference_mode():
+        first = network({"image0": t0, "image1": t1}, return_features=True)
+        assert runs == [2]  # both images in one batched call
+        plain = prewarp.rematch(network, t0, t1, first, "similarity")
+        assert runs == [2, 2]  # the warped pair (same sizes), both images again
+        reused = prewarp.rematch(
+            network, t0, t1, first, "similarity", features=(first["features0"], first["features1"])
+        )
+        assert runs == [2, 2, 1]  # the warped image only
+    for k in plain:
+        assert torch.equal(plain[k], reused[k])
 
 
 def test_matcher_prewarp_on_padded_images_and_its_errors(rotated_pair):

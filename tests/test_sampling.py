@@ -28,7 +28,7 @@ def test_points_read_their_own_batch_element_exactly_inside_and_fade_to_zero_out
     b_ids = torch.tensor([1, 0])
     out = sample_points(feat, b_ids, pos)  # (2, 3, 3)
     torch.testing.assert_close(out[0, :, :2], pos[0])  # interior and corner taps: exact coordinates
-    assert out[0, :, 2].tolist() == [101.0, 101.0, 101.0]  # batch element 1
+    torch.testing.assert_close(out[0, :, 2], torch.full((3,), 101.0))  # batch element 1
     torch.testing.assert_close(out[1, 0], torch.tensor([4.6, 1.1, 1.0]))
     # half a cell beyond the map: half of the border value (zeros outside), like grid_sample
     torch.testing.assert_close(out[1, 1], torch.tensor([0.0, 1.0, 0.5]))
@@ -46,3 +46,13 @@ def test_windows_equal_grid_sample_reads():
         ref = sample_map(feat[b_ids[k] : b_ids[k] + 1], pos[k][None, None])[0, :, 0].T  # (25, 16)
         torch.testing.assert_close(win[k], ref, atol=1e-5, rtol=1e-5)
     assert sample_windows(feat, b_ids[:0], centers[:0], 5).shape == (0, 25, 16)
+
+
+def test_reads_far_outside_a_map_never_reach_its_neighbour_in_the_stack():
+    """Several maps are read in one stacked call: a window two or more cells beyond a map's bottom or
+    top edge reads zeros, not the next map (whose values are large here)."""
+    feat = torch.zeros(3, 2, 4, 5)
+    feat[1] = 1000.0
+    pos = torch.tensor([[[2.0, 3.0 + 2.5]], [[2.0, -2.5]], [[2.0, 3.5]], [[1.0, 1.0]]])  # (K=4, P=1, 2)
+    out = sample_points(feat, torch.tensor([0, 2, 0, 1]), pos)[:, 0, 0]
+    assert out.tolist() == [0.0, 0.0, 0.0, 1000.0]

@@ -1,6 +1,9 @@
 """Cost benchmark: parameters, multiply-adds, CPU latency and peak memory of both AffineFormer
 variants against kornia's LoFTR architecture (random weights: weights do not change the cost).
 
+AffineFormer runs as :class:`affineformer.Matcher` deploys it (BatchNorm folded into the
+convolutions); kornia's LoFTR as shipped, and in channels-last layout for a like-for-like comparison.
+
 Multiply-adds are torch's FLOP counter divided by 2 (it counts 2 FLOPs per multiply-add; the paper's
 "GFLOPs" are multiply-adds). Latencies are medians over interleaved repeats in one process, so the
 ratios to LoFTR are meaningful on a shared machine even when absolute times drift. Peak memory is the
@@ -112,7 +115,8 @@ def make_model(name: str) -> torch.nn.Module:
         return ShippedMatcher(parts[1], precision).eval()
     from affineformer.weights import build_model
 
-    model = build_model(parts[1], weights=None).eval()
+    # the network as the Matcher deploys it: BatchNorm folded into the convolutions
+    model = build_model(parts[1], weights=None).fold_batchnorm()
     return model if precision == "fp32" else Autocast(model, precision).eval()
 
 

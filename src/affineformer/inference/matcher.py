@@ -182,7 +182,8 @@ class Matcher:
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(INIT_SEED)
             model = build_model(variant=variant, weights=weights, **overrides)
-        self.model = model.eval().to(self.device)
+        # BatchNorm folded into the convolutions: the same function, fewer passes (inference only)
+        self.model = model.eval().fold_batchnorm().to(self.device)
         #: the two-pass strategy: the caller's mode, else the weights' validated one, else "none"
         self.prewarp = prewarp or matcher_defaults(variant, weights).get("prewarp", "none")
         self.variant = variant
@@ -306,14 +307,15 @@ class Matcher:
                 mask[b, : im.shape[0], : im.shape[1]] = True
             batch[f"image{side}"] = torch.from_numpy(tensor).to(self.device)
             batch[f"mask{side}"] = torch.from_numpy(mask).to(self.device)
+        prewarp = self.prewarp != "none"
         with torch.inference_mode(), autocast(self.precision, self.device):
-            out = self.model(batch, return_intermediates=with_intermediates)
+            out = self.model(batch, return_intermediates=with_intermediates, return_features=prewarp)
         b_ids = out["batch_indexes"]
         results = []
         for b, (im0, im1) in enumerate(chunk):
             sel = b_ids == b
             pair = {k: out[k][sel] for k in ("keypoints0", "keypoints1", "confidence")}
-            if self.prewarp != "none":  # the second pass runs on the pair at its own size
+            if prewarp:  # the second pass runs on the pair at its own size
                 (h0, w0), (h1, w1) = im0.image.shape, im1.image.shape
                 with torch.inference_mode(), autocast(self.precision, self.device):
                     second = rematch(
@@ -322,6 +324,7 @@ class Matcher:
                         batch["image1"][b : b + 1, :, :h1, :w1],
                         pair,
                         self.prewarp,
+                        features=(_own_features(out, batch, 0, b, im0), _own_features(out, batch, 1, b, im1)),
                     )
                 pair = second if second is not None else pair
             kp0 = pair["keypoints0"].float().cpu().numpy()
@@ -351,6 +354,16 @@ class Matcher:
                 )
             )
         return results
+
+
+def _own_features(out: dict, batch: dict, side: int, b: int, image: LoadedImage):
+    """Pair ``b``'s backbone output for image ``side`` from the batched first pass, where it is that of
+    the image alone: when the batch was not padded beyond the image's own padded size (beyond it, the
+    batch's extra zeros differ from the network's own border padding within the receptive field)."""
+    if _padded_key(image) != tuple(batch[f"image{side}"].shape[-2:]):
+        return None
+    coarse, fine = out[f"features{side}"]
+    return coarse[b : b + 1], fine[b : b + 1]
 
 
 def _round_up(n: int, multiple: int = PAD_MULTIPLE) -> int:

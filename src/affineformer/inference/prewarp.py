@@ -122,7 +122,12 @@ Network = Callable[[dict], dict]
 
 
 def rematch(
-    network: Network, image0: torch.Tensor, image1: torch.Tensor, first: dict, mode: str
+    network: Network,
+    image0: torch.Tensor,
+    image1: torch.Tensor,
+    first: dict,
+    mode: str,
+    features: tuple | None = None,
 ) -> dict | None:
     """Second pass for one pair with prewarp ``mode``.
 
@@ -132,6 +137,9 @@ def rematch(
             ``keypoints0``, ``keypoints1``, ``confidence`` out.
         image0, image1: ``(1, 1, H, W)`` the pair at its own size (no batch padding).
         first: the first pass's ``keypoints0`` / ``keypoints1`` ``(K, 2)`` and ``confidence`` ``(K,)``.
+        features: optional ``(features0, features1)``: the backbone outputs of ``image0`` / ``image1``
+            from the first pass (None where unknown); the image that is not warped reuses its own, so
+            the second pass runs the backbone on the warped image only.
     Returns:
         ``keypoints0``, ``keypoints1`` (in the pixels of ``image0`` / ``image1``) and ``confidence`` of
         the second pass, or None where the first pass is kept (see the module docstring).
@@ -147,13 +155,18 @@ def rematch(
     full0 = torch.ones(1, h0, w0, dtype=torch.bool, device=image0.device)
     full1 = torch.ones(1, h1, w1, dtype=torch.bool, device=image1.device)
     centre0 = np.array([(w0 - 1) / 2.0, (h0 - 1) / 2.0])
+    given0, given1 = features if features is not None else (None, None)
     if abs(np.linalg.det(jacobian(T, centre0))) >= 1.0:  # image 0 is enlarged: warp it into frame 1
         warped, valid = warp(image0, full0, T, (h1, w1))
         sub = {"image0": warped, "image1": image1, "mask0": valid, "mask1": full1}
+        if given1 is not None:
+            sub["features1"] = given1
         back0, back1 = np.linalg.inv(T), None
     else:  # image 1 is enlarged by T^-1: warp it into frame 0
         warped, valid = warp(image1, full1, np.linalg.inv(T), (h0, w0))
         sub = {"image0": image0, "image1": warped, "mask0": full0, "mask1": valid}
+        if given0 is not None:
+            sub["features0"] = given0
         back0, back1 = None, T
     res = network(sub)
     if len(res["keypoints0"]) < len(k0):

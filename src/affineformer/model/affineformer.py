@@ -21,9 +21,9 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from ..geometry import clamp_to_image
-from .backbone import build_backbone
+from .backbone import build_backbone, fold_batchnorm
 from .config import ModelConfig
-from .matching import dual_softmax, mutual_nearest_matches, similarity_matrix
+from .matching import dual_softmax, dual_softmax_maxima, mutual_nearest_matches, similarity_matrix
 from .position_encoding import position_encoding_map
 from .refinement import FineRefiner, cell_centers_px
 from .transformer import AttentionStack
@@ -74,32 +74,53 @@ class AffineFormer(nn.Module):
         # convolutions, pooling and resampling on CPU (oneDNN) and GPU (cuDNN)
         self.to(memory_format=torch.channels_last)
 
+    def fold_batchnorm(self) -> AffineFormer:
+        """Fold the backbone's BatchNorm into its convolutions for inference (in place; eval mode).
+
+        The same function, about 8 % faster on CPU; afterwards the network cannot be trained or load
+        weights (do both before). :class:`affineformer.Matcher` does this after loading the weights.
+        """
+        self.eval()
+        fold_batchnorm(self.backbone)
+        return self
+
     @property
     def fine_radius_px(self) -> float:
         """``R``: refined point = target cell centre + offset * R (pixels)."""
         return self.refiner.radius_px
 
-    def _features(self, img0: torch.Tensor, img1: torch.Tensor):
-        if img0.shape == img1.shape:
+    def _features(self, img0: torch.Tensor, img1: torch.Tensor, given0=None, given1=None):
+        """Backbone outputs of both padded images, batched when their shapes agree; ``given*``: the
+        ``(coarse, fine)`` of an image computed before (``forward(..., return_features=True)``)."""
+        for name, img, given in (("features0", img0, given0), ("features1", img1, given1)):
+            if given is not None and tuple(given[0].shape[-2:]) != (img.shape[-2] // 8, img.shape[-1] // 8):
+                raise ValueError(f"{name} were computed for another image size than {tuple(img.shape[-2:])}")
+        if given0 is None and given1 is None and img0.shape == img1.shape:
             c, f = self.backbone(torch.cat([img0, img1]))
             b = img0.shape[0]
             return c[:b], c[b:], f[:b], f[b:]
-        c0, f0 = self.backbone(img0)
-        c1, f1 = self.backbone(img1)
+        c0, f0 = self.backbone(img0) if given0 is None else given0
+        c1, f1 = self.backbone(img1) if given1 is None else given1
         return c0, c1, f0, f1
 
-    def extract(self, batch: dict, keep_sim: bool = True) -> dict:
+    def extract(self, batch: dict, keep_sim: bool = True, dense: bool = True) -> dict:
         """Dense outputs used for supervision (keys in docs/conventions.md).
 
         Args: ``batch`` with ``image0``/``image1`` (B, 1, H, W) in [0, 1], optional ``mask0``/``mask1``
-        (B, H, W) bool (True = real pixel). ``keep_sim=False`` (inference without autograd) drops
+        (B, H, W) bool (True = real pixel), optional ``features0``/``features1``: an image's backbone
+        ``(coarse, fine)`` from an earlier pass (the ``features`` output of :meth:`forward`), used instead of
+        running the backbone on it again. ``keep_sim=False`` (inference without autograd) drops
         ``sim_matrix`` and computes the assignment in its buffer, saving two N x M buffers.
+        ``dense=False`` (inference without autograd, what :meth:`forward` uses) returns no
+        ``conf_matrix`` but its ``assignment_maxima`` (row maxima, their columns, column maxima: all
+        that the mutual-nearest matching reads), computed without materialising the assignment.
         """
         _check_image("image0", batch["image0"])
         _check_image("image1", batch["image1"])
         img0, valid0 = pad_image(batch["image0"], batch.get("mask0"))
         img1, valid1 = pad_image(batch["image1"], batch.get("mask1"))
-        c0, c1, f0, f1 = self._features(img0, img1)
+        c0, c1, f0, f1 = self._features(img0, img1, batch.get("features0"), batch.get("features1"))
+        backbone = {"features0": (c0, f0), "features1": (c1, f1)}
         hw0_c, hw1_c = tuple(c0.shape[-2:]), tuple(c1.shape[-2:])
         m0, m1 = coarse_mask(valid0), coarse_mask(valid1)
         cl = torch.channels_last
@@ -114,7 +135,11 @@ class AffineFormer(nn.Module):
         mask0_c, mask1_c = m0.flatten(1), m1.flatten(1)
         sim = similarity_matrix(feat_c0, feat_c1, self.config.temperature, mask0_c, mask1_c)
         inplace = not keep_sim and not torch.is_grad_enabled()
-        conf = dual_softmax(sim, mask0_c, mask1_c, inplace=inplace)
+        maxima = None
+        if not dense and inplace:
+            conf, maxima = None, dual_softmax_maxima(sim)
+        else:
+            conf = dual_softmax(sim, mask0_c, mask1_c, inplace=inplace)
         return {
             "feat_c0": feat_c0,
             "feat_c1": feat_c1,
@@ -128,9 +153,11 @@ class AffineFormer(nn.Module):
             "mask1_c": mask1_c,
             "sim_matrix": None if inplace else sim,
             "conf_matrix": conf,
+            "assignment_maxima": maxima,
             "flows": infos,
             "image_hw0": tuple(batch["image0"].shape[-2:]),
             "image_hw1": tuple(batch["image1"].shape[-2:]),
+            **backbone,
         }
 
     def coarse_matches(self, feats: dict) -> dict:
@@ -138,7 +165,7 @@ class AffineFormer(nn.Module):
         config's threshold, border removal and cap: ``b_ids``, ``i_ids``, ``j_ids``, ``scores`` (K,)."""
         cfg = self.config
         return mutual_nearest_matches(
-            feats["conf_matrix"],
+            feats["conf_matrix"] if feats.get("conf_matrix") is not None else feats["assignment_maxima"],
             cfg.match_threshold,
             feats["hw0_c"],
             feats["hw1_c"],
@@ -158,11 +185,11 @@ class AffineFormer(nn.Module):
         center0 = cell_centers_px(i_ids, feats["hw0_c"][1])
         center1 = cell_centers_px(j_ids, feats["hw1_c"][1])
         radius = self.fine_radius_px
+        source = self.refiner.source(feats["feat_f0"], b_ids, center0)  # the same for every pass
         keypoints1 = center1
         for _ in range(self.config.fine_iterations):
-            keypoints1 = keypoints1 + radius * self.refiner(
-                feats["feat_f0"], feats["feat_f1"], b_ids, center0, keypoints1
-            )
+            step = self.refiner.offset(source, feats["feat_f1"], b_ids, keypoints1)
+            keypoints1 = keypoints1 + radius * step
         return {
             "keypoints0": center0,
             "center1": center1,
@@ -170,23 +197,29 @@ class AffineFormer(nn.Module):
             "keypoints1": keypoints1,
         }
 
-    def forward(self, batch: dict, return_intermediates: bool = False) -> dict:
+    def forward(self, batch: dict, return_intermediates: bool = False, return_features: bool = False) -> dict:
         """Match the image pairs of ``batch``: the paper's single pass.
 
         Args:
             batch: ``image0``, ``image1`` ``(B, 1, H, W)`` float in [0, 1] (any H, W >= 8; the two images
-                may differ in size); optional ``mask0``, ``mask1`` ``(B, H, W)`` bool.
+                may differ in size); optional ``mask0``, ``mask1`` ``(B, H, W)`` bool; optional
+                ``features0``/``features1``: that image's backbone output from an earlier pass (the
+                ``features*`` this method returns with ``return_features``), not computed again.
             return_intermediates: also return ``intermediates``: per cross block a dict with ``flow0``
                 (B, H/32', W/32', 2) in image-1 1/8-grid coordinates, ``log_sigma0``, ``affine0``
                 (B, H8/4, W8/4, 2, 3), ``fusion0`` (B, H8, W8), and the same with suffix 1 (1 -> 0).
+            return_features: also return ``features0``, ``features1``: each image's backbone output
+                ``(coarse (B, C, Hp/8, Wp/8), fine (B, Cf, Hp/2, Wp/2))`` at its padded size ``Hp, Wp``.
         Returns:
             a new dict: ``keypoints0``, ``keypoints1`` (K, 2) float pixels (x, y) of the input images,
             ``confidence`` (K,), ``batch_indexes`` (K,) long.
         """
-        feats = self.extract(batch, keep_sim=False)
+        feats = self.extract(batch, keep_sim=False, dense=False)  # dense anyway under autograd
         out = self.match_features(feats)
         if return_intermediates:
             out["intermediates"] = feats["flows"]
+        if return_features:
+            out["features0"], out["features1"] = feats["features0"], feats["features1"]
         return out
 
     def match_features(self, feats: dict) -> dict:

@@ -7,9 +7,9 @@
 
 Both map a grayscale image ``(B, 1, H, W)`` (H, W multiples of 8) to
 ``(coarse (B, C, H/8, W/8), fine (B, Cf, H/2, W/2))``. Convolutions run in channels-last memory
-layout, weights included (same numbers, faster oneDNN / cuDNN kernels); the coarse map stays
-channels-last for the attention stack, the fine map is returned in the default layout (it is only
-sampled by the refinement).
+layout, weights included (same numbers, faster oneDNN / cuDNN kernels); both maps stay channels-last
+(the attention stack works on the coarse one, the refinement gathers rows of channels of the fine
+one).
 """
 
 from __future__ import annotations
@@ -88,7 +88,7 @@ class ResNetFPN(nn.Module):
         coarse = self.out3(x3)
         y2 = self.merge2(self.lat2(x2) + upsample_to(coarse, x2))
         fine = self.merge1(self.lat1(x1) + upsample_to(y2, x1))
-        return coarse, fine.contiguous()
+        return coarse, fine
 
 
 class VGGLight(nn.Module):
@@ -131,7 +131,32 @@ class VGGLight(nn.Module):
         coarse = self.out3(x3)
         y2 = self.merge2(self.lat2(x2) + upsample_to(coarse, x2))
         fine = self.merge1(self.lat1(x1) + upsample_to(y2, x1))
-        return coarse, fine.contiguous()
+        return coarse, fine
+
+
+def fold_batchnorm(module: nn.Module) -> nn.Module:
+    """Inference-time re-parametrisation: every BatchNorm2d that follows a Conv2d (in a Sequential, or a
+    :class:`BasicBlock`'s ``conv``/``bn`` pairs) is folded into the convolution's weights and bias and
+    replaced by an identity, in place. Same function in eval mode, one pass less per layer; the module
+    can then no longer be trained or load a state dict written before the fold."""
+    from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+    def fused(conv: nn.Conv2d, bn: nn.BatchNorm2d) -> nn.Conv2d:
+        out = fuse_conv_bn_eval(conv.eval(), bn.eval())
+        return out.to(memory_format=torch.channels_last)
+
+    for sub in list(module.modules()):
+        if isinstance(sub, nn.Sequential):
+            for k in range(len(sub) - 1):
+                if isinstance(sub[k], nn.Conv2d) and isinstance(sub[k + 1], nn.BatchNorm2d):
+                    sub[k], sub[k + 1] = fused(sub[k], sub[k + 1]), nn.Identity()
+        elif isinstance(sub, BasicBlock):
+            for i in (1, 2):
+                conv, bn = getattr(sub, f"conv{i}"), getattr(sub, f"bn{i}")
+                if isinstance(bn, nn.BatchNorm2d):
+                    setattr(sub, f"conv{i}", fused(conv, bn))
+                    setattr(sub, f"bn{i}", nn.Identity())
+    return module
 
 
 def build_backbone(name: str, d_model: int, fine_dim: int) -> nn.Module:

@@ -5,10 +5,12 @@ patch ``S_hat`` of ``alpha l x alpha l`` tokens, sampled bilinearly from the tar
 ``l^2`` source tokens attend to the ``(alpha l)^2`` target tokens. Everything is one batched
 ``grid_sample`` plus one fused attention call over all windows (no Python loop over windows).
 
-Efficiency decision: keys/values are projected on the whole target map *before* sampling. Bilinear
-sampling is linear with weights summing to one, so sampling the projections equals projecting the
-samples (except at zero-padded out-of-image samples, which are masked out anyway) at a fraction of the
-cost, since the patches of neighbouring windows overlap.
+Efficiency decision: the target features are sampled first and the keys/values projected on the
+samples. Bilinear sampling and the bias-free projection are both linear, so the order does not change
+the result (zero samples outside the map project to zero either way); sampling ``C`` channels instead
+of the ``2C`` of the projections halves the cost of ``grid_sample``, which dominates on CPU, while the
+projection of the (alpha^2 = 4 times more) sampled tokens is a matmul the AMX / tensor-core units
+make cheap (measured: benchmarks/cost.py, README "Cost").
 """
 
 from __future__ import annotations
@@ -115,7 +117,8 @@ class DeformableLocalAttention(nn.Module):
         l, n = self.l, self.alpha * self.l
         hw, ww = h // l, w // l
         heads, d = self.n_heads, c // self.n_heads
-        tok, valid = sample_target_patches(self.kv(f_t), aff, l, self.alpha, mask_t)
+        tok, valid = sample_target_patches(f_t, aff, l, self.alpha, mask_t)  # (B, hw, ww, n*n, C)
+        tok = F.linear(tok, self.kv.weight.view(2 * c, c))  # the 1x1 conv's projection, on the samples
         kv = tok.reshape(b * hw * ww, n * n, 2, heads, d).permute(2, 0, 3, 1, 4)  # (2, B', heads, n*n, d)
         valid = valid.reshape(b * hw * ww, n * n)
         empty = ~valid.any(-1)

@@ -46,6 +46,22 @@ class FineRefiner(nn.Module):
     def radius_px(self) -> float:
         return float((self.w // 2) * 2)
 
+    def source(self, feat_f0: torch.Tensor, b_ids: torch.Tensor, center0: torch.Tensor) -> torch.Tensor:
+        """Projected source windows ``(K, w*w, Cf)`` around ``center0`` (K, 2) pixels of ``feat_f0``
+        (B, Cf, H2, W2): the part of :meth:`forward` that does not change between refinement passes."""
+        return self.proj(sample_windows(feat_f0, b_ids, pixel_to_grid(center0, 2), self.w))
+
+    def offset(
+        self, source: torch.Tensor, feat_f1: torch.Tensor, b_ids: torch.Tensor, center1: torch.Tensor
+    ) -> torch.Tensor:
+        """Offset ``(K, 2)`` of the target point from ``center1`` (K, 2) pixels, given :meth:`source`."""
+        if b_ids.numel() == 0:
+            return center1.new_zeros(0, 2)
+        p1 = self.proj(sample_windows(feat_f1, b_ids, pixel_to_grid(center1, 2), self.w))
+        corr = torch.einsum("kic,kjc->kij", source, p1) * source.shape[-1] ** -0.5  # (K, src w^2, tgt w^2)
+        corr = corr.reshape(-1, self.w * self.w, self.w, self.w)
+        return torch.tanh(self.head(self.net(corr).flatten(1)).float())
+
     def forward(
         self,
         feat_f0: torch.Tensor,
@@ -55,10 +71,4 @@ class FineRefiner(nn.Module):
         center1: torch.Tensor,
     ) -> torch.Tensor:
         """``feat_f*`` (B, Cf, H2, W2); ``b_ids`` (K,); ``center*`` (K, 2) pixels. Returns offset (K, 2)."""
-        if b_ids.numel() == 0:
-            return center1.new_zeros(0, 2)
-        p0 = self.proj(sample_windows(feat_f0, b_ids, pixel_to_grid(center0, 2), self.w))
-        p1 = self.proj(sample_windows(feat_f1, b_ids, pixel_to_grid(center1, 2), self.w))
-        corr = torch.einsum("kic,kjc->kij", p0, p1) * p0.shape[-1] ** -0.5  # (K, src w^2, tgt w^2)
-        corr = corr.reshape(-1, self.w * self.w, self.w, self.w)
-        return torch.tanh(self.head(self.net(corr).flatten(1)).float())
+        return self.offset(self.source(feat_f0, b_ids, center0), feat_f1, b_ids, center1)

@@ -4,8 +4,8 @@ deformable local attention (affine target patches at 1/8, Sec. 3.2.3) and the fi
 
 Positions are grid coordinates ``(x, y)`` of the map being read: the centre of cell ``(i, j)`` is
 ``(j, i)`` (docs/conventions.md). Reads are bilinear (or nearest) with zeros outside the map.
-Positions and interpolation weights are fp32 whatever the features' dtype (a bf16 position is off by up
-to half a cell beyond 128 cells); the values read come back in the features' dtype.
+Positions and the reads are fp32 whatever the features' dtype (a bf16 position is off by up to half a
+cell beyond 128 cells); the values read come back in the features' dtype.
 """
 
 from __future__ import annotations
@@ -36,29 +36,27 @@ def sample_map(feat: torch.Tensor, pos: torch.Tensor, mode: str = "bilinear") ->
 
 
 def sample_points(feat: torch.Tensor, b_ids: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
-    """Bilinearly read points of a batch of maps, each point from its own batch element.
+    """Bilinearly read points of a batch of maps, each point from its own batch element, in one
+    ``grid_sample`` call (no loop over the batch, no data-dependent control flow).
 
-    The same bilinear weights as :func:`sample_map` (zeros outside the map), computed and accumulated in
-    fp32 and applied to gathered feature rows, so there is no loop over the batch and no data-dependent
-    control flow.
+    With more than one map, the maps are stacked vertically with one zero row between them and each
+    point is moved down to its own map; positions are first clamped to ``[-1, W] x [-1, H]``, which
+    changes nothing (a bilinear read one cell or more outside a zero-padded map is zero), so the zero
+    rows give exactly the zero padding of a read of the map alone.
 
     Args: ``feat`` (B, C, H, W); ``b_ids`` (K,) long; ``pos`` (K, P, 2) grid coordinates of ``feat``.
     Returns: ``(K, P, C)`` in ``feat``'s dtype.
     """
     b, c, h, w = feat.shape
-    rows = feat.permute(0, 2, 3, 1).reshape(b * h * w, c)  # a view for channels-last maps
     with no_autocast(feat.device):
         pos = pos.float()
-        x, y = pos[..., 0], pos[..., 1]
-        x0, y0 = torch.floor(x), torch.floor(y)
-        out = torch.zeros(*pos.shape[:-1], c, device=feat.device)
-        for dx, dy in ((0, 0), (1, 0), (0, 1), (1, 1)):  # the four bilinear taps
-            xi, yi = x0 + dx, y0 + dy
-            weight = (1.0 - (x - xi).abs()) * (1.0 - (y - yi).abs())
-            inside = (xi >= 0) & (xi <= w - 1) & (yi >= 0) & (yi <= h - 1)
-            index = (b_ids[:, None] * h + yi.clamp(0, h - 1).long()) * w + xi.clamp(0, w - 1).long()
-            out = out + rows[index].float() * (weight * inside)[..., None]
-    return out.to(feat.dtype)
+        if b > 1:
+            x = pos[..., 0].clamp(-1.0, float(w))
+            y = pos[..., 1].clamp(-1.0, float(h)) + (b_ids * (h + 1)).to(pos.dtype)[:, None]
+            pos = torch.stack([x, y], dim=-1)
+            tall = torch.cat([feat, feat.new_zeros(b, c, 1, w)], dim=2)  # (B, C, H + 1, W)
+            feat = tall.permute(1, 0, 2, 3).reshape(1, c, b * (h + 1), w)
+    return sample_map(feat, pos[None])[0].permute(1, 2, 0)  # (K, P, C)
 
 
 def sample_windows(feat: torch.Tensor, b_ids: torch.Tensor, centers: torch.Tensor, w: int) -> torch.Tensor:
