@@ -133,3 +133,25 @@ def test_selective_fusion_combines_messages_and_zeroes_border():
     expect = p[..., 0] * 1 + p[..., 1] * 3
     assert torch.allclose(m[0, 0, 0, 0], expect[0, 0, 0])
     assert float(p2.detach()[0, 0, 1]) == 0.0 and torch.allclose(m[0, :, 0, 1], torch.ones(3))
+
+
+def test_dot_product_attention_explicit_path_equals_the_fused_kernel():
+    """Training in bf16 on a CPU takes the explicit product (fast backward): the same attention as the
+    fused kernel, masked keys ignored, gradients flowing."""
+    import torch.nn.functional as F
+
+    from affineformer.model.attention import dot_product_attention
+
+    torch.manual_seed(0)
+    q, k, v = (torch.randn(6, 2, 5, 8) for _ in range(3))
+    mask = torch.rand(6, 1, 1, 5) > 0.3
+    mask[..., 0] = True
+    ref = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
+    qb, kb, vb = (t.bfloat16().requires_grad_() for t in (q, k, v))
+    out = dot_product_attention(qb, kb, vb, mask)  # grad enabled + bf16 + CPU: the explicit path
+    torch.testing.assert_close(out.float(), ref, atol=3e-2, rtol=3e-2)
+    out.float().sum().backward()
+    assert qb.grad is not None and torch.isfinite(qb.grad.float()).all()
+    v2 = vb.detach().clone()
+    v2[~mask[:, 0, 0, :].unsqueeze(1).expand(6, 2, 5)] = 1e4  # masked values must not leak
+    torch.testing.assert_close(dot_product_attention(qb, kb, v2, mask).float(), out.float())

@@ -178,7 +178,9 @@ def _loss_at(module: AffineFormerModule, batch: dict) -> float:
         return module.compute_losses(batch)["loss"].item()
 
 
-def test_training_steps_lower_the_loss_on_a_fixed_batch():
+@pytest.mark.parametrize("precision", ["32-true", "bf16-mixed"])
+def test_training_steps_lower_the_loss_on_a_fixed_batch(precision):
+    """fp32 and Lightning's bf16 mixed precision on the CPU (ground truth and losses stay fp32)."""
     import lightning as L
 
     torch.manual_seed(0)
@@ -189,7 +191,8 @@ def test_training_steps_lower_the_loss_on_a_fixed_batch():
     before = _loss_at(module, batch)
     loader = torch.utils.data.DataLoader([batch] * 6, batch_size=None)
     trainer = L.Trainer(accelerator="cpu", max_steps=6, logger=False, enable_checkpointing=False,
-                        enable_progress_bar=False, enable_model_summary=False, gradient_clip_val=0.5)
+                        enable_progress_bar=False, enable_model_summary=False, gradient_clip_val=0.5,
+                        precision=precision)
     trainer.fit(module, train_dataloaders=loader)
     module.train()
     after = _loss_at(module, batch)
@@ -309,6 +312,13 @@ def test_weight_average_is_the_ema_of_the_raw_steps_and_is_exported(tmp_path):
         TrainConfig.from_dict({"trainer": {"ema_decay": 1.0}})
 
 
+def test_multi_gpu_runs_sync_batchnorm_single_and_cpu_runs_do_not():
+    from affineformer.training.run import sync_batchnorm
+
+    assert sync_batchnorm("gpu", object())  # a DDP strategy object
+    assert not sync_batchnorm("gpu", "auto") and not sync_batchnorm("cpu", object())
+
+
 def test_train_command_help_and_bad_config(tmp_path):
     from affineformer.cli import main
 
@@ -336,6 +346,10 @@ def test_ddp_two_processes_on_cpu(tmp_path):
         capture_output=True, text=True, timeout=600, env=env,
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
+    # PyTorch's SyncBatchNorm refuses CPU modules: a CPU run keeps per-process statistics and says so
+    assert "BatchNorm statistics per process (PyTorch syncs BatchNorm on GPUs only) across 2 processes" in (
+        proc.stdout + proc.stderr
+    )
     state = torch.load(out / "checkpoints/last.ckpt", map_location="cpu", weights_only=True)
     assert state["global_step"] == 3
     assert [int(r["step"]) for r in _csv_rows(out)] == [0, 1, 2]

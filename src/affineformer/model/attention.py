@@ -29,6 +29,24 @@ def masked_avg_pool(
     return num / den.clamp_min(1.0 / (k * k)), den[:, 0] > 0
 
 
+def dot_product_attention(
+    q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Tensor | None = None
+) -> torch.Tensor:
+    """Eq. 3, ``softmax(q k^T / sqrt(d)) v`` with a boolean key ``mask`` (True = attend), ``(..., N, d)``.
+
+    PyTorch's fused kernel, except when training in bf16 / fp16 on a CPU: there its backward is 6x
+    slower than the plain product (measured on 2 cores, the local attention's window shapes: 755 vs
+    121 ms forward + backward; fused fp32 127 ms), so the explicit form (softmax in fp32) is used.
+    """
+    low = q.dtype in (torch.bfloat16, torch.float16)
+    if not (low and q.device.type == "cpu" and torch.is_grad_enabled()):
+        return F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
+    logits = (q @ k.transpose(-1, -2)) * q.shape[-1] ** -0.5
+    if mask is not None:
+        logits = logits.masked_fill(~mask, float("-inf"))
+    return logits.float().softmax(dim=-1).to(v.dtype) @ v
+
+
 def channel_layer_norm(norm: nn.LayerNorm, x: torch.Tensor) -> torch.Tensor:
     """LayerNorm over the channel dimension of a ``(B, C, H, W)`` map."""
     return norm(x.permute(0, 2, 3, 1)).permute(0, 3, 1, 2)
@@ -76,7 +94,7 @@ class MultiHeadAttention(nn.Module):
             out = weights.to(v.dtype) @ v
             a_hat = weights.mean(dim=1)
         else:
-            out = F.scaled_dot_product_attention(q, k, v, attn_mask=attn_mask)
+            out = dot_product_attention(q, k, v, attn_mask)
             a_hat = None
         b, h, n, d = out.shape
         return self.merge(out.transpose(1, 2).reshape(b, n, h * d)), a_hat

@@ -21,6 +21,7 @@ import torch.nn.functional as F
 
 from ..geometry import grid_coordinates, grid_to_pixel
 from .affine_field import apply_affine
+from .attention import dot_product_attention
 from .sampling import patch_offsets, sample_map
 
 
@@ -125,6 +126,6 @@ class DeformableLocalAttention(nn.Module):
         valid = valid | empty[:, None]  # an all-masked row would give NaN; such windows are dropped later
         q = self.q(f_s).reshape(b, heads, d, hw, l, ww, l).permute(0, 3, 5, 1, 4, 6, 2)
         q = q.reshape(b * hw * ww, heads, l * l, d)
-        out = F.scaled_dot_product_attention(q, kv[0], kv[1], attn_mask=valid[:, None, None, :])
+        out = dot_product_attention(q, kv[0], kv[1], valid[:, None, None, :])
         out = out.reshape(b, hw, ww, heads, l, l, d).permute(0, 3, 6, 1, 4, 2, 5).reshape(b, c, h, w)
         return self.merge(out), empty.reshape(b, hw, ww)

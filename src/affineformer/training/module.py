@@ -69,6 +69,15 @@ class AffineFormerModule(L.LightningModule):
         self.optim_cfg = section_from_dict(OptimSection, optim, "optim")
         self._steps_per_epoch = steps_per_epoch
 
+    def on_fit_start(self) -> None:
+        """Say once how BatchNorm statistics are computed: with several processes they must be synced
+        (``sync_batchnorm``; at batch 1 per device a rank's own statistics come from two images)."""
+        world = self.trainer.world_size
+        synced = any(isinstance(m, torch.nn.SyncBatchNorm) for m in self.modules())
+        if world > 1 and self.trainer.is_global_zero:
+            state = "synchronised" if synced else "per process (PyTorch syncs BatchNorm on GPUs only)"
+            print(f"BatchNorm statistics {state} across {world} processes", flush=True)
+
     # ----------------------------------------------------------------- losses
     def compute_losses(self, batch: dict) -> dict[str, torch.Tensor]:
         """Forward the model on ``batch`` and return ``total_loss``'s dict plus ``num_gt`` matches."""

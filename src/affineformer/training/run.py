@@ -46,6 +46,14 @@ def resolve_precision(precision: str, accelerator: str) -> str:
     return "32-true"
 
 
+def sync_batchnorm(accelerator: str, strategy) -> bool:
+    """One set of BatchNorm statistics over all processes of a multi-GPU run (LoFTR-family trainers do
+    the same; at batch 1 per GPU a rank's own statistics come from two images). PyTorch's SyncBatchNorm
+    runs on GPUs only ("SyncBatchNorm layers only work with GPU modules"), so a CPU run keeps per-process
+    statistics, and says so when it starts."""
+    return accelerator == "gpu" and strategy != "auto"
+
+
 def _strategy(cfg: TrainConfig, accelerator: str, devices, num_nodes: int):
     multi = num_nodes > 1 or (isinstance(devices, int) and devices > 1)
     if not multi:
@@ -140,9 +148,11 @@ def build_trainer(cfg: TrainConfig, output: Path):
     if t.progress_bar:
         callbacks.append(TQDMProgressBar(refresh_rate=1))
     has_val = bool(cfg.data.val)
+    strategy = _strategy(cfg, accelerator, t.devices, t.num_nodes)
     return L.Trainer(
         accelerator=accelerator, devices=t.devices, num_nodes=t.num_nodes,
-        strategy=_strategy(cfg, accelerator, t.devices, t.num_nodes),
+        strategy=strategy,
+        sync_batchnorm=sync_batchnorm(accelerator, strategy),
         precision=resolve_precision(t.precision, accelerator),
         max_epochs=t.max_epochs, max_steps=t.max_steps,
         max_time=None if t.max_minutes is None else timedelta(minutes=t.max_minutes),
