@@ -87,14 +87,9 @@ def build_model(variant: str = "light", weights: str | os.PathLike | None = "def
     return model.eval()
 
 
-def matcher_defaults(variant: str, weights: str | os.PathLike | None) -> dict:
-    """The matcher-layer inference defaults (:data:`MATCHER_INFERENCE_FIELDS`) of the file that
-    ``weights`` names ({} for random weights or a file without them)."""
-    if weights == "default":
-        path = default_weights_path(variant)
-        path = path if path.is_file() else None
-    else:
-        path = resolve_weights(variant, weights)
+def matcher_defaults(path: str | os.PathLike | None) -> dict:
+    """The matcher-layer inference defaults (:data:`MATCHER_INFERENCE_FIELDS`) of the weights file at
+    ``path`` ({} for None, random weights, or a file without them)."""
     defaults = read_inference_defaults(path) if path is not None else {}
     return {k: v for k, v in defaults.items() if k in MATCHER_INFERENCE_FIELDS}
 

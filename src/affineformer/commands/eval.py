@@ -175,6 +175,8 @@ def run(args: argparse.Namespace) -> int:
         "device": args.device,
     }
     print(format_table(results))
+    if "affineformer" in names:
+        print(f"affineformer ran in {results['command']['precision']} (--precision {args.precision})")
     if args.output:
         for path in save_results(results, args.output):
             print(f"wrote {path}")

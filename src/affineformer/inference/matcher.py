@@ -167,8 +167,9 @@ class Matcher:
     ) -> None:
         import torch
 
+        from ..model import model_config
         from ..runtime import resolve_device, resolve_precision
-        from ..weights import build_model, matcher_defaults
+        from ..weights import build_model, matcher_defaults, resolve_weights
 
         if max_size is not None and max_size != 0 and max_size < 8:
             raise UserError(f"max_size must be 0 (no resizing) or at least 8 px, got {max_size}")
@@ -179,13 +180,15 @@ class Matcher:
         self.precision = resolve_precision(precision, self.device)
         self.max_size = max_size
         overrides = {} if threshold is None else {"match_threshold": float(threshold)}
+        model_config(variant)  # an unknown variant fails before any file is read
+        path = resolve_weights(variant, weights)  # warns once when "default" names no shipped file
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(INIT_SEED)
-            model = build_model(variant=variant, weights=weights, **overrides)
+            model = build_model(variant=variant, weights=path, **overrides)
         # BatchNorm folded into the convolutions: the same function, fewer passes (inference only)
         self.model = model.eval().fold_batchnorm().to(self.device)
         #: the two-pass strategy: the caller's mode, else the weights' validated one, else "none"
-        self.prewarp = prewarp or matcher_defaults(variant, weights).get("prewarp", "none")
+        self.prewarp = prewarp or matcher_defaults(path).get("prewarp", "none")
         self.variant = variant
         self.weights = weights
         self._resize_noticed = False
