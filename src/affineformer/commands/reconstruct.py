@@ -95,7 +95,8 @@ def run(args: argparse.Namespace) -> int:
         where = f"shard {args.shard}: " if args.shard else ""
         m = match_fn.matcher  # None when every pair came from the cache
         how = "" if m is None else f" on {m.device.type} ({m.precision})"
-        print(f"{where}matched {new} pair(s), {cached} already cached ({len(todo)} of {len(pairs)} pairs){how}")
+        counts = f"{new} pair(s), {cached} already cached ({len(todo)} of {len(pairs)} pairs)"
+        print(f"{where}matched {counts}{how}")
         if args.shard:
             print("when all shards are done, run the same command with --merge instead of --shard")
             return 0
