@@ -48,7 +48,11 @@ def default_weights_path(variant: str) -> Path:
 
 def resolve_weights(variant: str, weights: str | os.PathLike | None) -> Path | None:
     """The file that ``weights`` names: "default" -> the shipped file of ``variant`` (None, with a
-    warning, while it does not exist), None -> None (random initialisation), else the path."""
+    warning, while it does not exist), None -> None (random initialisation), else the path. An unknown
+    ``variant`` raises :class:`UserError` before any file is looked at."""
+    from .model import model_config
+
+    model_config(variant)
     if weights is None:
         return None
     if weights == "default":
@@ -77,7 +81,6 @@ def build_model(variant: str = "light", weights: str | os.PathLike | None = "def
     """
     from .model import AffineFormer, model_config
 
-    model_config(variant)  # an unknown variant fails before any file is read
     path = resolve_weights(variant, weights)
     defaults = read_inference_defaults(path) if path is not None else {}
     settings = {**{k: v for k, v in defaults.items() if k in NETWORK_INFERENCE_FIELDS}, **overrides}
