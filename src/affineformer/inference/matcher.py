@@ -167,7 +167,6 @@ class Matcher:
     ) -> None:
         import torch
 
-        from ..model import model_config
         from ..runtime import resolve_device, resolve_precision
         from ..weights import build_model, matcher_defaults, resolve_weights
 
@@ -180,7 +179,6 @@ class Matcher:
         self.precision = resolve_precision(precision, self.device)
         self.max_size = max_size
         overrides = {} if threshold is None else {"match_threshold": float(threshold)}
-        model_config(variant)  # an unknown variant fails before any file is read
         path = resolve_weights(variant, weights)  # warns once when "default" names no shipped file
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(INIT_SEED)
@@ -311,16 +309,14 @@ class Matcher:
             batch[f"image{side}"] = torch.from_numpy(tensor).to(self.device)
             batch[f"mask{side}"] = torch.from_numpy(mask).to(self.device)
         prewarp = self.prewarp != "none"
+        results = []
         with torch.inference_mode(), autocast(self.precision, self.device):
             out = self.model(batch, return_intermediates=with_intermediates, return_features=prewarp)
-        b_ids = out["batch_indexes"]
-        results = []
-        for b, (im0, im1) in enumerate(chunk):
-            sel = b_ids == b
-            pair = {k: out[k][sel] for k in ("keypoints0", "keypoints1", "confidence")}
-            if prewarp:  # the second pass runs on the pair at its own size
-                (h0, w0), (h1, w1) = im0.image.shape, im1.image.shape
-                with torch.inference_mode(), autocast(self.precision, self.device):
+            for b, (im0, im1) in enumerate(chunk):
+                sel = out["batch_indexes"] == b
+                pair = {k: out[k][sel] for k in ("keypoints0", "keypoints1", "confidence")}
+                if prewarp:  # the second pass runs on the pair at its own size
+                    (h0, w0), (h1, w1) = im0.image.shape, im1.image.shape
                     second = rematch(
                         self.model,
                         batch["image0"][b : b + 1, :, :h0, :w0],
@@ -329,34 +325,36 @@ class Matcher:
                         self.prewarp,
                         features=(_own_features(out, batch, 0, b, im0), _own_features(out, batch, 1, b, im1)),
                     )
-                pair = second if second is not None else pair
-            kp0 = pair["keypoints0"].float().cpu().numpy()
-            kp1 = pair["keypoints1"].float().cpu().numpy()
-            conf = pair["confidence"].float().cpu().numpy()
-            # the network clamps to the batch tensor; clamp to this image (as an unpadded run would)
-            w1, h1 = im1.size
-            k1 = np.stack([kp1[:, 0].clip(0, w1 - 1), kp1[:, 1].clip(0, h1 - 1)], axis=-1)
-            inter = None
-            if with_intermediates:
-                inter = [
-                    {k: v[b].float().cpu().numpy() for k, v in block.items()}
-                    for block in out["intermediates"]
-                ]
-            results.append(
-                MatchResult(
-                    keypoints0=network_to_original(kp0, im0.scale),
-                    keypoints1=network_to_original(k1, im1.scale),
-                    confidence=conf.astype(np.float32),
-                    image_size0=im0.original_size,
-                    image_size1=im1.original_size,
-                    scale0=im0.scale,
-                    scale1=im1.scale,
-                    network_size0=im0.size,
-                    network_size1=im1.size,
-                    intermediates=inter,
-                )
-            )
+                    pair = second if second is not None else pair
+                results.append(self._result(pair, im0, im1, out, b, with_intermediates))
         return results
+
+    @staticmethod
+    def _result(
+        pair: dict, im0: LoadedImage, im1: LoadedImage, out: dict, b: int, with_intermediates: bool
+    ) -> MatchResult:
+        """Pair ``b``'s matches (network pixels) as a :class:`MatchResult` in original-image pixels."""
+        kp0 = pair["keypoints0"].float().cpu().numpy()
+        kp1 = pair["keypoints1"].float().cpu().numpy()
+        # the network clamps to the batch tensor; clamp to this image (as an unpadded run would)
+        w1, h1 = im1.size
+        k1 = np.stack([kp1[:, 0].clip(0, w1 - 1), kp1[:, 1].clip(0, h1 - 1)], axis=-1)
+        inter = None
+        if with_intermediates:
+            blocks = out["intermediates"]
+            inter = [{k: v[b].float().cpu().numpy() for k, v in block.items()} for block in blocks]
+        return MatchResult(
+            keypoints0=network_to_original(kp0, im0.scale),
+            keypoints1=network_to_original(k1, im1.scale),
+            confidence=pair["confidence"].float().cpu().numpy().astype(np.float32),
+            image_size0=im0.original_size,
+            image_size1=im1.original_size,
+            scale0=im0.scale,
+            scale1=im1.scale,
+            network_size0=im0.size,
+            network_size1=im1.size,
+            intermediates=inter,
+        )
 
 
 def _own_features(out: dict, batch: dict, side: int, b: int, image: LoadedImage):
