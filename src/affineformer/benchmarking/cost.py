@@ -86,9 +86,11 @@ class Autocast(torch.nn.Module):
 
 def split_precision(name: str) -> tuple[str, str]:
     """``"model@bf16"`` -> ``("model", "bf16")``; no suffix -> fp32."""
+    from affineformer.runtime import PRECISIONS
+
     base, _, precision = name.partition("@")
     precision = precision or "fp32"
-    if precision not in ("fp32", "bf16", "fp16"):
+    if precision not in PRECISIONS or precision == "auto":
         raise UserError(f"unknown precision {precision!r} in model {name!r}: use @fp32, @bf16 or @fp16")
     return base, precision
 
