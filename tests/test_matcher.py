@@ -331,3 +331,25 @@ def test_select_windows_spreads_over_the_image():
     # one window per quadrant, most certain first (ties in raster order)
     np.testing.assert_array_equal(select_windows(res, 4), [[0, 0], [0, 2], [2, 0], [2, 2]])
     assert select_windows(res, 16)[0].tolist() == [0, 0] and len(select_windows(res, 50)) == 16
+
+
+def test_calibration_maps_the_confidence_and_min_confidence_keeps_the_surer_matches(pair):
+    from affineformer.inference.calibration import apply
+
+    raw = Matcher("light", weights=None, device="cpu", threshold=0.0).match(*pair)
+    assert len(raw) > 20
+    lo, hi = float(raw.confidence.min()), float(raw.confidence.max())
+    knots = [[lo, hi], [0.1, 0.9]]  # a known monotone map of this pair's score range
+    calibrated = Matcher("light", weights=None, device="cpu", threshold=0.0)
+    calibrated.calibration = knots
+    res = calibrated.match(*pair)
+    np.testing.assert_array_equal(res.keypoints0, raw.keypoints0)
+    np.testing.assert_allclose(res.confidence, apply(knots, raw.confidence), rtol=1e-6)
+    surer = Matcher("light", weights=None, device="cpu", threshold=0.0, min_confidence=0.5)
+    surer.calibration = knots
+    kept = surer.match(*pair)
+    expected = apply(knots, raw.confidence) >= 0.5
+    assert 0 < len(kept) == int(expected.sum()) < len(raw)
+    np.testing.assert_array_equal(kept.keypoints0, raw.keypoints0[expected])
+    with pytest.raises(UserError, match="min_confidence"):
+        Matcher("light", weights=None, device="cpu", min_confidence=1.5)

@@ -250,3 +250,44 @@ def test_calibration_rule_for_the_threshold_and_the_prewarp():
     assert choose(rows, prewarp.MODES)[2] == "homography"
     rows[0.1, 4, "homography"] = row(79.0, 96.0, 49.2)  # +0.5 only: not enough
     assert choose(rows, prewarp.MODES)[2:] == ("none", 63.6, 64.0)
+
+
+def _depth_correspondences(sample: dict, step: int = 6) -> tuple[np.ndarray, np.ndarray]:
+    """Ground-truth matches of a rendered pair on a pixel grid (depth + pose, occlusion-checked)."""
+    from affineformer.training.supervision import warp_points_depth
+
+    h, w = sample["depth0"].shape[-2:]
+    ys, xs = np.mgrid[step // 2 : h : step, step // 2 : w : step]
+    pts = torch.tensor(np.stack([xs.ravel(), ys.ravel()], 1), dtype=torch.float32)
+    b = torch.zeros(len(pts), dtype=torch.long)
+
+    def f(k):
+        return torch.as_tensor(sample[k])[None]
+
+    warped, valid = warp_points_depth(pts, b, f("depth0"), f("depth1"), f("K0"), f("K1"), f("T_0to1"))
+    return pts[valid].double().numpy(), warped[valid].double().numpy()
+
+
+def test_gate_refuses_a_homography_on_a_rendered_scene_with_strong_parallax():
+    from affineformer.data.synthetic import render_pair
+
+    k0, k1 = _depth_correspondences(render_pair(0, 0, 320, 240, difficulty=0.8))
+    assert len(k0) > 500
+    T = prewarp.fit_transform(k0, k1, "homography")
+    inliers = prewarp.verified_inliers(k0, k1)
+    assert T is not None and inliers.mean() > 0.99  # exact matches: one F explains them all
+    residual = np.linalg.norm(apply_homography(T, k0)[0] - k1, axis=1)
+    assert np.median(residual) > 2 * prewarp.FIT_THRESHOLD_PX  # strong parallax: no homography fits
+    assert prewarp.explained_share(T, k0, k1, inliers) < prewarp.MIN_EXPLAINED
+
+
+def test_gate_accepts_the_homography_of_a_planar_pair():
+    H = np.loadtxt(ASSETS / "sample_H_0to1.txt")
+    rng = np.random.default_rng(0)
+    k0 = rng.uniform([0, 0], [640, 480], size=(400, 2))
+    k1 = apply_homography(H, k0)[0] + rng.normal(0, 0.3, (400, 2))
+    k1[:80] = rng.uniform([0, 0], [640, 480], size=(80, 2))  # 20 % outliers
+    T = prewarp.fit_transform(k0, k1, "homography")
+    inliers = prewarp.verified_inliers(k0, k1)
+    assert inliers[80:].mean() > 0.95
+    assert prewarp.explained_share(T, k0, k1, inliers) > 0.95

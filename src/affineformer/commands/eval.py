@@ -14,6 +14,9 @@ pair. --output DIR writes results.json (per-method metrics and per-pair errors; 
 null error) and error_recall.png.
 
 Benchmarks:
+  real            real photographs, COLMAP pseudo ground truth, split by scene (--split val|test|all);
+                  also pairs of different scenes (#m/no-ovl: mean matches returned there). Build
+                  once: python scripts/build_real_benchmark.py (cache: --data-root)
   synthetic       rendered 3D scenes with exact pose (offline, fixed seed, held-out textures,
                   graded viewpoint change); 300 pairs, --max-pairs defaults to 24
   megadepth-1500  --data-root: MegaDepth test images; scene infos in DATA_ROOT/scene_info or --pairs
@@ -68,6 +71,14 @@ def _add_common(p: argparse.ArgumentParser, benchmarks: tuple[str, ...]) -> None
         "'none' = the paper's single pass)",
     )
     add_precision_argument(p)
+    p.add_argument(
+        "--threshold", type=float, default=None,
+        help="AffineFormer coarse match threshold (default: the weights' validated value)",
+    )
+    p.add_argument(
+        "--min-confidence", type=float, default=0.0,
+        help="AffineFormer: keep matches of at least this (calibrated) confidence (default: 0, all)",
+    )
     p.add_argument("--loftr-weights", default=None, help="kornia LoFTR checkpoint (enables method 'loftr')")
     p.add_argument("--max-keypoints", type=int, default=None, help="keypoint budget of the sparse methods")
     p.add_argument(
@@ -103,7 +114,10 @@ def register(subparsers) -> None:
         epilog=POSE_EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    _add_common(pose, ("synthetic", "megadepth-1500", "scannet-1500"))
+    _add_common(pose, ("real", "synthetic", "megadepth-1500", "scannet-1500"))
+    pose.add_argument(
+        "--split", default="test", choices=("val", "test", "all"), help="real: scenes to use (default: test)"
+    )
     pose.add_argument("--cache-dir", default=None, help="synthetic: keep rendered pairs here for later runs")
     pose.set_defaults(func=run, task="pose")
     hom = sub.add_parser(
@@ -114,7 +128,7 @@ def register(subparsers) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     _add_common(hom, ("synthetic", "hpatches"))
-    hom.set_defaults(func=run, task="homography", cache_dir=None)
+    hom.set_defaults(func=run, task="homography", cache_dir=None, split="test")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -148,7 +162,8 @@ def run(args: argparse.Namespace) -> int:
     if top_k is None and args.benchmark == "hpatches":
         top_k = 1000
     bench = build_benchmark(
-        args.task, args.benchmark, args.data_root, max_pairs, pairs=args.pairs, cache_dir=args.cache_dir
+        args.task, args.benchmark, args.data_root, max_pairs, pairs=args.pairs, cache_dir=args.cache_dir,
+        split=args.split,
     )
     if len(bench) == 0:
         raise UserError(f"{args.benchmark}: no pairs found")
@@ -158,6 +173,8 @@ def run(args: argparse.Namespace) -> int:
         "weights": weights,
         "prewarp": args.prewarp,
         "precision": args.precision,
+        "threshold": args.threshold,
+        "min_confidence": args.min_confidence,
         "loftr_weights": args.loftr_weights,
         "max_keypoints": args.max_keypoints,
         "device": args.device,
@@ -170,6 +187,8 @@ def run(args: argparse.Namespace) -> int:
         "variant": args.variant,
         "weights": args.weights,
         "prewarp": args.prewarp,
+        "threshold": args.threshold,
+        "min_confidence": args.min_confidence,
         "precision": next((m.matcher.precision for m in methods if hasattr(m, "matcher")), args.precision),
         "max_keypoints": args.max_keypoints,
         "device": args.device,

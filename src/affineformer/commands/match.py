@@ -71,6 +71,14 @@ def add_matcher_arguments(p: argparse.ArgumentParser) -> None:
         help="coarse match score threshold (default: the weights' validated value, 0.2 without one)",
     )
     p.add_argument(
+        "--min-confidence",
+        type=float,
+        default=0.0,
+        metavar="P",
+        help="keep matches whose confidence is at least P; with calibrated weights (docs/weights.md) "
+        "the confidence is the share of such matches that was correct on validation pairs (default 0)",
+    )
+    p.add_argument(
         "--prewarp",
         choices=PREWARP_MODES,
         help="two-pass matching: warp one image by this transform fitted to a first pass, match again "
@@ -110,6 +118,7 @@ def build_matcher(args: argparse.Namespace):
             threshold=args.threshold,
             prewarp=args.prewarp,
             precision=args.precision,
+            min_confidence=getattr(args, "min_confidence", 0.0),
         )
     for w in caught:
         print(f"warning: {str(w.message).splitlines()[0]}", file=sys.stderr)

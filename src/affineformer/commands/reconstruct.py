@@ -149,6 +149,7 @@ def matcher_settings(args: argparse.Namespace) -> str:
             "max_size": args.max_size,
             "threshold": args.threshold,
             "prewarp": args.prewarp,
+            "min_confidence": getattr(args, "min_confidence", 0.0),
             "precision": resolve_precision(args.precision, resolve_device(args.device)),
         },
         sort_keys=True,

@@ -8,6 +8,8 @@ The benchmarks themselves live beside this module, imported on use by :func:`bui
 
 - :mod:`.readers`: ``megadepth-1500``, ``scannet-1500`` (pose) and ``hpatches`` (homography), readers
   of the upstream evaluation layouts (each layout is documented there).
+- :mod:`.real`: ``real``, real photographs with COLMAP pseudo ground truth split by scene into
+  ``val`` and ``test``, plus pairs of different scenes (built by ``scripts/build_real_benchmark.py``).
 - :mod:`.synthetic`: the procedural ``synthetic`` pose and homography benchmarks (fixed seeds,
   held-out textures, graded difficulty).
 
@@ -25,7 +27,7 @@ import numpy as np
 
 from ..errors import UserError
 
-POSE_BENCHMARKS = ("megadepth-1500", "scannet-1500", "synthetic")
+POSE_BENCHMARKS = ("real", "megadepth-1500", "scannet-1500", "synthetic")
 HOMOGRAPHY_BENCHMARKS = ("hpatches", "synthetic")
 
 
@@ -127,14 +129,21 @@ def build_benchmark(
     max_pairs: int | None = None,
     pairs: str | Path | None = None,
     cache_dir: str | Path | None = None,
+    split: str = "test",
 ) -> Benchmark:
     """Benchmark ``name`` for ``task`` ("pose" or "homography"); UserError for unknown names or a
-    missing ``data_root`` where one is needed. ``pairs``: pair-list file/folder (MegaDepth, ScanNet)."""
+    missing ``data_root`` where one is needed. ``pairs``: pair-list file/folder (MegaDepth, ScanNet);
+    ``split``: "val", "test" or "all" (real; ``data_root`` is its cache, default
+    ``~/.cache/affineformer/real``)."""
     name = name.lower()
     if task == "pose":
         from .readers import MegaDepth1500, ScanNet1500
         from .synthetic import SyntheticPose
 
+        if name == "real":
+            from .real import RealPose
+
+            return RealPose(data_root, split=split, max_pairs=max_pairs)
         if name == "megadepth-1500":
             if data_root is None:
                 raise UserError("megadepth-1500 needs --data-root")

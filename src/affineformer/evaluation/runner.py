@@ -57,6 +57,8 @@ class MethodRecord:
     num_inliers: list[int] = field(default_factory=list)
     num_correct: list[int] = field(default_factory=list)  # homography: matches within 3 px of the GT
     seconds: list[float] = field(default_factory=list)
+    hom_precision: list[float] = field(default_factory=list)  # homography: share of matches within 3 px
+    nonoverlap: list[tuple[str, int]] = field(default_factory=list)  # pairs of different scenes
 
 
 #: A homography match is correct when the GT homography maps its point 0 within this many pixels of point 1.
@@ -80,6 +82,10 @@ def evaluate_pair(
     k0, k1, sc = _top_k(
         np.asarray(k0, np.float64), np.asarray(k1, np.float64), np.asarray(sc, np.float64), cfg.top_k
     )
+    if not pair.info.get("overlap", True):  # different scenes: every match is wrong, count them
+        rec.seconds.pop()
+        rec.nonoverlap.append((pair.name, len(k0)))
+        return
     rec.pairs.append(pair.name)
     rec.num_matches.append(len(k0))
     if isinstance(pair, PosePair):
@@ -103,7 +109,9 @@ def evaluate_pair(
         )
         h, w = pair.image0.shape[:2]
         rec.errors.append(metrics.corner_error(None if est is None else est.matrix, pair.H_0to1, w, h))
-        rec.num_correct.append(int(np.sum(homography_transfer_error(pair.H_0to1, k0, k1) < CORRECT_PX)))
+        correct = homography_transfer_error(pair.H_0to1, k0, k1) < CORRECT_PX
+        rec.num_correct.append(int(np.sum(correct)))
+        rec.hom_precision.append(float(np.mean(correct)) if len(correct) else 0.0)
 
 
 def evaluate(benchmark: Benchmark, methods: Sequence[Method], cfg: EvalConfig, progress: bool = True) -> dict:
@@ -141,8 +149,10 @@ def summarise(benchmark: Benchmark, records: dict[str, MethodRecord], cfg: EvalC
 
     ``{"benchmark", "task", "num_pairs", "config", "methods": {name: {...}}}``; pose methods have
     ``auc@5``, ``auc@10``, ``auc@20`` (percent), ``precision@5e-4``, ``precision@1e-4`` (percent),
-    homography methods ``auc@1px``, ``auc@3px``, ``auc@5px``, ``auc@10px`` and ``correct@3px`` (mean
-    number of matches within 3 px of the ground-truth homography); both have
+    homography methods ``auc@1px``, ``auc@3px``, ``auc@5px``, ``auc@10px``, ``correct@3px`` (mean
+    number of matches within 3 px of the ground-truth homography) and ``precision@3px`` (their mean
+    share, percent); benchmarks with pairs of different scenes add ``nonoverlap_matches`` (mean
+    matches returned there) and ``nonoverlap_per_pair``; all have
     ``num_matches`` (mean), ``seconds_per_pair`` (mean), ``failed`` (count) and ``per_pair``
     (``pair``, ``error``, ``num_matches``, ``seconds`` and, for pose, ``rot_error``, ``trans_error``).
     """
@@ -160,9 +170,13 @@ def summarise(benchmark: Benchmark, records: dict[str, MethodRecord], cfg: EvalC
             for t, v in metrics.error_auc(errs, metrics.HOMOGRAPHY_THRESHOLDS).items():
                 m[f"auc@{t:g}px"] = 100.0 * v
             m["correct@3px"] = float(np.mean(rec.num_correct)) if rec.num_correct else 0.0
+            m["precision@3px"] = 100.0 * float(np.mean(rec.hom_precision)) if rec.hom_precision else 0.0
         m["num_matches"] = float(np.mean(rec.num_matches)) if rec.num_matches else 0.0
         m["seconds_per_pair"] = float(np.mean(rec.seconds)) if rec.seconds else 0.0
         m["failed"] = int(np.sum(~np.isfinite(errs)))
+        if rec.nonoverlap:
+            m["nonoverlap_matches"] = float(np.mean([n for _, n in rec.nonoverlap]))
+            m["nonoverlap_per_pair"] = [{"pair": p, "num_matches": n} for p, n in rec.nonoverlap]
         per_pair = []
         for i, p in enumerate(rec.pairs):
             row = {
@@ -180,10 +194,12 @@ def summarise(benchmark: Benchmark, records: dict[str, MethodRecord], cfg: EvalC
             per_pair.append(row)
         m["per_pair"] = per_pair
         out_methods[name] = m
+    nonoverlap = max((len(r.nonoverlap) for r in records.values()), default=0)
     return {
         "benchmark": benchmark.name,
         "task": task,
-        "num_pairs": len(benchmark),
+        "num_pairs": len(benchmark) - nonoverlap,
+        "num_nonoverlap_pairs": nonoverlap,
         "total_pairs": benchmark.total,
         "config": {
             "estimator": cfg.estimator,
@@ -215,14 +231,19 @@ def format_table(results: dict) -> str:
             ("AUC@5px", "auc@5px"),
             ("AUC@10px", "auc@10px"),
             ("ok@3px", "correct@3px"),
+            ("P@3px", "precision@3px"),
         ]
     cols += [("#matches", "num_matches"), ("failed", "failed"), ("s/pair", "seconds_per_pair")]
+    if results.get("num_nonoverlap_pairs"):
+        cols.append(("#m/no-ovl", "nonoverlap_matches"))
     names = list(results["methods"])
     w0 = max([len("method")] + [len(n) for n in names])
     header = "method".ljust(w0) + "".join(f"{c:>10}" for c, _ in cols)
+    extra = results.get("num_nonoverlap_pairs")
     lines = [
-        f"{results['benchmark']} ({results['task']}), {results['num_pairs']} pairs, "
-        f"estimator {results['config']['estimator']}",
+        f"{results['benchmark']} ({results['task']}), {results['num_pairs']} pairs"
+        + (f" + {extra} pairs of different scenes (#m/no-ovl: mean matches there)" if extra else "")
+        + f", estimator {results['config']['estimator']}",
         header,
         "-" * len(header),
     ]
@@ -233,7 +254,7 @@ def format_table(results: dict) -> str:
             v = m[k]
             if k == "failed":
                 cells.append(f"{int(v):>10d}")
-            elif k in ("num_matches", "correct@3px"):
+            elif k in ("num_matches", "correct@3px", "nonoverlap_matches"):
                 cells.append(f"{v:>10.0f}")
             elif k == "seconds_per_pair":
                 cells.append(f"{v:>10.3f}")

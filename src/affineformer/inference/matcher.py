@@ -149,6 +149,10 @@ class Matcher:
         prewarp: two-pass matching mode of :mod:`affineformer.inference.prewarp` ("none",
             "similarity", "affine", "homography"; None: the weights' validated default, "none"
             without one).
+        min_confidence: keep only matches whose returned confidence is at least this (0: all above
+            the coarse ``threshold``). With a calibrated weights file the confidence is the expected
+            share of correct matches (:mod:`affineformer.inference.calibration`), so 0.8 keeps matches
+            of which about 80 % were correct on the validation pairs.
         precision: "auto" (bf16 on CPUs with AMX / AVX512-BF16 and on CUDA GPUs with bf16, fp32
             elsewhere), "fp32", "bf16" or "fp16": autocast of the network's features and matmul-heavy
             layers; geometry (keypoints, logits, sampling positions) stays fp32. The resolved value is
@@ -164,6 +168,7 @@ class Matcher:
         threshold: float | None = None,
         prewarp: str | None = None,
         precision: str = "auto",
+        min_confidence: float = 0.0,
     ) -> None:
         import torch
 
@@ -174,6 +179,8 @@ class Matcher:
             raise UserError(f"max_size must be 0 (no resizing) or at least 8 px, got {max_size}")
         if prewarp is not None and prewarp not in PREWARP_MODES:
             raise UserError(f"prewarp must be one of {', '.join(PREWARP_MODES)}, got {prewarp!r}")
+        if not 0.0 <= float(min_confidence) <= 1.0:
+            raise UserError(f"min_confidence must lie in [0, 1], got {min_confidence}")
         # the threshold's range is checked with the other network options (ModelConfig.replace)
         self.device = resolve_device(device)
         self.precision = resolve_precision(precision, self.device)
@@ -186,7 +193,11 @@ class Matcher:
         # BatchNorm folded into the convolutions: the same function, fewer passes (inference only)
         self.model = model.eval().fold_batchnorm().to(self.device)
         #: the two-pass strategy: the caller's mode, else the weights' validated one, else "none"
-        self.prewarp = prewarp or matcher_defaults(path).get("prewarp", "none")
+        defaults = matcher_defaults(path)
+        self.prewarp = prewarp or defaults.get("prewarp", "none")
+        #: knots of the weights' confidence calibration (None: the network's score is returned as is)
+        self.calibration = defaults.get("confidence_calibration")
+        self.min_confidence = float(min_confidence)
         self.variant = variant
         self.weights = weights
         self._resize_noticed = False
@@ -326,8 +337,24 @@ class Matcher:
                         features=(_own_features(out, batch, 0, b, im0), _own_features(out, batch, 1, b, im1)),
                     )
                     pair = second if second is not None else pair
-                results.append(self._result(pair, im0, im1, out, b, with_intermediates))
+                results.append(self._result(self._calibrated(pair), im0, im1, out, b, with_intermediates))
         return results
+
+    def _calibrated(self, pair: dict) -> dict:
+        """``pair`` with its confidence mapped by the weights' calibration and ``min_confidence`` applied."""
+        if self.calibration is None and self.min_confidence <= 0.0:
+            return pair
+        import torch
+
+        from .calibration import apply
+
+        conf = pair["confidence"].float().cpu().numpy()
+        if self.calibration is not None:
+            conf = apply(self.calibration, conf)
+        keep = torch.from_numpy(conf >= self.min_confidence).to(pair["keypoints0"].device)
+        out = {k: pair[k][keep] for k in ("keypoints0", "keypoints1")}
+        out["confidence"] = torch.from_numpy(conf.astype(np.float32)).to(pair["keypoints0"].device)[keep]
+        return out
 
     @staticmethod
     def _result(

@@ -12,11 +12,21 @@ Decisions (fixed before any measurement, see docs/design.md "Prewarp"):
 - The image whose warp *enlarges* it is the one warped (``|det J| >= 1`` at image 0's centre: image 0
   is warped into image 1's frame, otherwise image 1 into image 0's), so the warp never shrinks an
   image and needs no anti-aliasing; the other image stays as it is.
-- The second pass runs only when the transform deforms the image by more than one coarse cell
-  (:data:`GATE_PX`): the mean displacement of image 0's corners after removing the translation at its
-  centre. Translation alone changes nothing for a translation-equivariant matcher.
+- The second pass runs only when the transform deforms the image by more than :data:`GATE_PX` (64 px):
+  the mean displacement of image 0's corners after removing the translation at its centre.
+  Translation alone changes nothing for a translation-equivariant matcher, and a small deformation is
+  within what the single pass handles (validated, docs/design.md "gate by geometric verification").
 - The first pass is kept when it has fewer than :data:`MIN_MATCHES` matches, the fit fails or is
-  degenerate (a linear part outside :data:`MAX_SCALE`), or the second pass returns fewer matches.
+  degenerate (a linear part outside :data:`MAX_SCALE`).
+- Geometric verification decides the rest (issue 16; the rule was written down before it was tried,
+  docs/design.md "Prewarp gate"). Both passes are verified by a fundamental-matrix RANSAC
+  (:data:`VERIFY_THRESHOLD_PX`), which holds for any static scene, planar or not:
+
+  1. *the transform must explain the scene*: among the first pass's F-inliers, the share that the
+     fitted transform maps within :data:`FIT_THRESHOLD_PX` must reach :data:`MIN_EXPLAINED`. A scene
+     with parallax that one global transform does not explain is not warped by it;
+  2. *the second pass must verify better*: it is kept only when it has more F-inliers than the first.
+     More matches alone prove nothing: a wrong warp returns many wrong ones.
 - It works on one pair at a time at the pair's own image sizes (padding of a batch is cropped off),
   so batching never changes its decisions.
 
@@ -40,10 +50,34 @@ MIN_MATCHES = 30
 #: RANSAC inlier threshold of the fit, pixels (half a coarse cell).
 FIT_THRESHOLD_PX = 4.0
 #: Second pass only when the transform moves image 0's corners by more than this, after removing
-#: the translation at the centre (pixels: one coarse cell).
-GATE_PX = 8.0
+#: the translation at the centre (pixels; 8, one coarse cell, until the validation of issue 16 chose
+#: 64: smaller warps cost real low-parallax pairs more accuracy than they gain).
+GATE_PX = 64.0
 #: A transform whose linear part scales by more than this (or its inverse) is treated as a failed fit.
 MAX_SCALE = 8.0
+#: Fundamental-matrix RANSAC threshold (pixels) of the verification of both passes.
+VERIFY_THRESHOLD_PX = 1.0
+#: Fewest share of the first pass's F-inliers that the transform must explain before it warps.
+MIN_EXPLAINED = 0.5
+
+
+def verified_inliers(keypoints0: np.ndarray, keypoints1: np.ndarray) -> np.ndarray:
+    """``(K,)`` bool fundamental-matrix RANSAC inliers of ``(K, 2)`` matches (all False when no fit)."""
+    fit = ransac.fit(
+        keypoints0, keypoints1, "fundamental", VERIFY_THRESHOLD_PX, confidence=0.999, max_iters=2000
+    )
+    return np.zeros(len(keypoints0), dtype=bool) if fit is None else fit.inliers.astype(bool)
+
+
+def explained_share(
+    T: np.ndarray, keypoints0: np.ndarray, keypoints1: np.ndarray, inliers: np.ndarray
+) -> float:
+    """Share of the ``inliers`` (bool ``(K,)``) of ``(K, 2)`` matches that ``T`` maps within
+    :data:`FIT_THRESHOLD_PX` (0 when there are none)."""
+    if not inliers.any():
+        return 0.0
+    err = np.linalg.norm(apply_homography(T, keypoints0[inliers])[0] - keypoints1[inliers], axis=1)
+    return float(np.mean(err < FIT_THRESHOLD_PX))
 
 
 def fit_transform(keypoints0: np.ndarray, keypoints1: np.ndarray, mode: str) -> np.ndarray | None:
@@ -79,9 +113,9 @@ def deformation_px(T: np.ndarray, width: int, height: int) -> float:
     return float(np.mean(np.linalg.norm(apply_homography(T, c)[0] - c - shift, axis=1)))
 
 
-def usable(T: np.ndarray | None, width: int, height: int) -> bool:
+def usable(T: np.ndarray | None, width: int, height: int, gate_px: float = GATE_PX) -> bool:
     """Whether ``T`` is a proper (orientation-keeping, finite, bounded-scale) map of image 0 whose
-    deformation exceeds :data:`GATE_PX`."""
+    deformation exceeds ``gate_px`` (:data:`GATE_PX`)."""
     if T is None:
         return False
     centre = np.array([(width - 1) / 2.0, (height - 1) / 2.0])
@@ -91,7 +125,7 @@ def usable(T: np.ndarray | None, width: int, height: int) -> bool:
     s = np.linalg.svd(J, compute_uv=False)
     if np.linalg.det(J) <= 0 or s[0] > MAX_SCALE or s[1] < 1.0 / MAX_SCALE:
         return False
-    return deformation_px(T, width, height) > GATE_PX
+    return deformation_px(T, width, height) > gate_px
 
 
 def warp(image: torch.Tensor, valid: torch.Tensor, T: np.ndarray, size: tuple[int, int]):
@@ -128,6 +162,9 @@ def rematch(
     first: dict,
     mode: str,
     features: tuple | None = None,
+    log: dict | None = None,
+    min_explained: float = MIN_EXPLAINED,
+    gate_px: float = GATE_PX,
 ) -> dict | None:
     """Second pass for one pair with prewarp ``mode``.
 
@@ -140,6 +177,11 @@ def rematch(
         features: optional ``(features0, features1)``: the backbone outputs of ``image0`` / ``image1``
             from the first pass (None where unknown); the image that is not warped reuses its own, so
             the second pass runs the backbone on the warped image only.
+        log: filled with the decision: ``decision`` (``"no-transform"``, ``"not-explained"``,
+            ``"not-better"`` or ``"warped"``) and, where computed, ``explained``, ``verified_first``,
+            ``verified_second``.
+        min_explained, gate_px: the gate's :data:`MIN_EXPLAINED` and :data:`GATE_PX` (parameters for
+            the validation that chose them).
     Returns:
         ``keypoints0``, ``keypoints1`` (in the pixels of ``image0`` / ``image1``) and ``confidence`` of
         the second pass, or None where the first pass is kept (see the module docstring).
@@ -149,8 +191,16 @@ def rematch(
     k0 = first["keypoints0"].double().cpu().numpy()
     k1 = first["keypoints1"].double().cpu().numpy()
     (h0, w0), (h1, w1) = image0.shape[-2:], image1.shape[-2:]
+    log = {} if log is None else log
     T = fit_transform(k0, k1, mode)
-    if not usable(T, w0, h0):
+    if not usable(T, w0, h0, gate_px):
+        log["decision"] = "no-transform"
+        return None
+    first_inliers = verified_inliers(k0, k1)
+    log["verified_first"] = int(first_inliers.sum())
+    log["explained"] = explained_share(T, k0, k1, first_inliers)
+    if log["explained"] < min_explained:
+        log["decision"] = "not-explained"
         return None
     full0 = torch.ones(1, h0, w0, dtype=torch.bool, device=image0.device)
     full1 = torch.ones(1, h1, w1, dtype=torch.bool, device=image1.device)
@@ -169,8 +219,6 @@ def rematch(
             sub["features0"] = given0
         back0, back1 = None, T
     res = network(sub)
-    if len(res["keypoints0"]) < len(k0):
-        return None
     dev, dt = first["keypoints0"].device, first["keypoints0"].dtype
 
     def back(kp: torch.Tensor, M: np.ndarray | None) -> torch.Tensor:
@@ -178,8 +226,16 @@ def rematch(
             return kp.to(dt)
         return torch.from_numpy(apply_homography(M, kp.double().cpu().numpy())[0]).to(dev, dt)
 
-    return {
+    second = {
         "keypoints0": clamp_to_image(back(res["keypoints0"], back0), h0, w0),
         "keypoints1": clamp_to_image(back(res["keypoints1"], back1), h1, w1),
         "confidence": res["confidence"],
     }
+    p0, p1 = (second[k].double().cpu().numpy() for k in ("keypoints0", "keypoints1"))
+    n2 = int(verified_inliers(p0, p1).sum())
+    log["verified_second"] = n2
+    if n2 <= log["verified_first"]:
+        log["decision"] = "not-better"
+        return None
+    log["decision"] = "warped"
+    return second

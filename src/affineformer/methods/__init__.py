@@ -3,7 +3,8 @@
 ``build_method(name, **options)`` returns an object with ``name`` and
 ``match(image0, image1) -> (keypoints0 (K, 2), keypoints1 (K, 2), scores (K,))`` in pixels of the given
 grayscale images. Names: see :data:`METHOD_NAMES`. Options (all optional): ``variant``,
-``weights``, ``prewarp`` and ``precision`` (affineformer), ``loftr_weights`` (loftr, required),
+``weights``, ``prewarp``, ``precision``, ``threshold`` and ``min_confidence``
+(affineformer), ``loftr_weights`` (loftr, required),
 ``max_keypoints``, ``device``.
 """
 
@@ -55,6 +56,8 @@ def build_method(name: str, **options: Any) -> Method:
             device,
             options.get("prewarp"),
             options.get("precision", "auto"),
+            options.get("threshold"),
+            options.get("min_confidence") or 0.0,
         )
     if key == "xfeat":
         from .learned import XFeatMatcher

@@ -10,7 +10,8 @@ from .base import MatchResult, as_result, check_gray
 class AffineFormerMatcher:
     """AffineFormer (``variant`` "light" or "full"; ``weights`` "default", None for random
     initialisation, or a checkpoint path; ``prewarp`` a mode of :mod:`affineformer.inference.prewarp`,
-    None for the weights' default; ``precision`` one of :data:`affineformer.runtime.PRECISIONS`) on one
+    None for the weights' default; ``precision`` one of :data:`affineformer.runtime.PRECISIONS`;
+    ``threshold`` and ``min_confidence`` as in :class:`affineformer.Matcher`) on one
     image pair at the given resolution (no resizing).
 
     Keypoints are in pixels of the given images.
@@ -25,11 +26,14 @@ class AffineFormerMatcher:
         device: str | None = None,
         prewarp: str | None = None,
         precision: str = "auto",
+        threshold: float | None = None,
+        min_confidence: float = 0.0,
     ) -> None:
         from ..inference.matcher import Matcher
 
         self.matcher = Matcher(
-            variant, weights=weights, device=device, max_size=0, prewarp=prewarp, precision=precision
+            variant, weights=weights, device=device, max_size=0, prewarp=prewarp, precision=precision,
+            threshold=threshold, min_confidence=min_confidence,
         )
         self.device = self.matcher.device
         self.variant, self.weights = variant, weights
