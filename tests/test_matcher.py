@@ -353,3 +353,17 @@ def test_calibration_maps_the_confidence_and_min_confidence_keeps_the_surer_matc
     np.testing.assert_array_equal(kept.keypoints0, raw.keypoints0[expected])
     with pytest.raises(UserError, match="min_confidence"):
         Matcher("light", weights=None, device="cpu", min_confidence=1.5)
+
+
+def test_min_verified_returns_nothing_for_a_pair_with_too_few_epipolar_inliers(pair):
+    from affineformer.inference.prewarp import verified_inliers
+
+    raw = Matcher("light", weights=None, device="cpu", threshold=0.0, min_verified=0).match(*pair)
+    n = int(verified_inliers(raw.keypoints0.astype(np.float64), raw.keypoints1.astype(np.float64)).sum())
+    assert n >= 8  # the fundamental matrix was fitted: the check has something to count
+    kept = Matcher("light", weights=None, device="cpu", threshold=0.0, min_verified=n).match(*pair)
+    np.testing.assert_array_equal(kept.keypoints0, raw.keypoints0)
+    refused = Matcher("light", weights=None, device="cpu", threshold=0.0, min_verified=n + 1).match(*pair)
+    assert len(refused) == 0 and refused.keypoints0.shape == (0, 2)
+    with pytest.raises(UserError, match="min_verified"):
+        Matcher("light", weights=None, device="cpu", min_verified=-1)

@@ -79,6 +79,11 @@ def _add_common(p: argparse.ArgumentParser, benchmarks: tuple[str, ...]) -> None
         "--min-confidence", type=float, default=0.0,
         help="AffineFormer: keep matches of at least this (calibrated) confidence (default: 0, all)",
     )
+    p.add_argument(
+        "--min-verified", type=int, default=None,
+        help="AffineFormer: no matches for a pair with fewer fundamental-matrix inliers "
+        "(default: the weights' validated value; 0 = off)",
+    )
     p.add_argument("--loftr-weights", default=None, help="kornia LoFTR checkpoint (enables method 'loftr')")
     p.add_argument("--max-keypoints", type=int, default=None, help="keypoint budget of the sparse methods")
     p.add_argument(
@@ -175,6 +180,7 @@ def run(args: argparse.Namespace) -> int:
         "precision": args.precision,
         "threshold": args.threshold,
         "min_confidence": args.min_confidence,
+        "min_verified": args.min_verified,
         "loftr_weights": args.loftr_weights,
         "max_keypoints": args.max_keypoints,
         "device": args.device,

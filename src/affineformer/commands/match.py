@@ -79,6 +79,14 @@ def add_matcher_arguments(p: argparse.ArgumentParser) -> None:
         "the confidence is the share of such matches that was correct on validation pairs (default 0)",
     )
     p.add_argument(
+        "--min-verified",
+        type=int,
+        default=None,
+        metavar="N",
+        help="return no matches for a pair whose matches hold fewer than N fundamental-matrix inliers "
+        "(the images are taken not to overlap; default: the weights' validated value, 0 = off)",
+    )
+    p.add_argument(
         "--prewarp",
         choices=PREWARP_MODES,
         help="two-pass matching: warp one image by this transform fitted to a first pass, match again "
@@ -119,6 +127,7 @@ def build_matcher(args: argparse.Namespace):
             prewarp=args.prewarp,
             precision=args.precision,
             min_confidence=getattr(args, "min_confidence", 0.0),
+            min_verified=getattr(args, "min_verified", None),
         )
     for w in caught:
         print(f"warning: {str(w.message).splitlines()[0]}", file=sys.stderr)

@@ -150,6 +150,7 @@ def matcher_settings(args: argparse.Namespace) -> str:
             "threshold": args.threshold,
             "prewarp": args.prewarp,
             "min_confidence": getattr(args, "min_confidence", 0.0),
+            "min_verified": getattr(args, "min_verified", None),
             "precision": resolve_precision(args.precision, resolve_device(args.device)),
         },
         sort_keys=True,

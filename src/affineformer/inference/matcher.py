@@ -153,6 +153,10 @@ class Matcher:
             the coarse ``threshold``). With a calibrated weights file the confidence is the expected
             share of correct matches (:mod:`affineformer.inference.calibration`), so 0.8 keeps matches
             of which about 80 % were correct on the validation pairs.
+        min_verified: a pair whose matches hold fewer than this many inliers of a fundamental-matrix
+            RANSAC (1 px, :func:`affineformer.inference.prewarp.verified_inliers`) gets no matches: the
+            two images are taken not to overlap (checked on all matches, before ``min_confidence``).
+            None: the weights' validated default (0, off, without one).
         precision: "auto" (bf16 on CPUs with AMX / AVX512-BF16 and on CUDA GPUs with bf16, fp32
             elsewhere), "fp32", "bf16" or "fp16": autocast of the network's features and matmul-heavy
             layers; geometry (keypoints, logits, sampling positions) stays fp32. The resolved value is
@@ -169,6 +173,7 @@ class Matcher:
         prewarp: str | None = None,
         precision: str = "auto",
         min_confidence: float = 0.0,
+        min_verified: int | None = None,
     ) -> None:
         import torch
 
@@ -198,6 +203,11 @@ class Matcher:
         #: knots of the weights' confidence calibration (None: the network's score is returned as is)
         self.calibration = defaults.get("confidence_calibration")
         self.min_confidence = float(min_confidence)
+        if min_verified is None:
+            min_verified = defaults.get("min_verified_matches", 0)
+        self.min_verified = int(min_verified)
+        if self.min_verified < 0:
+            raise UserError(f"min_verified must be at least 0, got {min_verified}")
         self.variant = variant
         self.weights = weights
         self._resize_noticed = False
@@ -340,8 +350,20 @@ class Matcher:
                 results.append(self._result(self._calibrated(pair), im0, im1, out, b, with_intermediates))
         return results
 
+    def _verified(self, pair: dict) -> dict:
+        """``pair``, or no matches when fewer than ``min_verified`` of them pass F-verification."""
+        if self.min_verified <= 0:
+            return pair
+        from .prewarp import verified_inliers
+
+        k0, k1 = (pair[k].double().cpu().numpy() for k in ("keypoints0", "keypoints1"))
+        if int(verified_inliers(k0, k1).sum()) >= self.min_verified:
+            return pair
+        return {k: pair[k][:0] for k in ("keypoints0", "keypoints1", "confidence")}
+
     def _calibrated(self, pair: dict) -> dict:
         """``pair`` with its confidence mapped by the weights' calibration and ``min_confidence`` applied."""
+        pair = self._verified(pair)
         if self.calibration is None and self.min_confidence <= 0.0:
             return pair
         import torch

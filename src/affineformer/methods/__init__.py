@@ -58,6 +58,7 @@ def build_method(name: str, **options: Any) -> Method:
             options.get("precision", "auto"),
             options.get("threshold"),
             options.get("min_confidence") or 0.0,
+            options.get("min_verified"),
         )
     if key == "xfeat":
         from .learned import XFeatMatcher
