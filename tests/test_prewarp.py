@@ -133,7 +133,9 @@ def test_rematch_maps_second_pass_matches_back_into_the_original_images(rotated_
     if reverse:
         a, b, H = b, a, np.linalg.inv(H)
     # fp32: the batching check below is exact there (bf16 kernels may round differently per batch size)
-    first = Matcher("light", device="cpu", max_size=0, prewarp="none", precision="fp32").match(a, b)
+    # the single pass without the overlap check (it finds too few verified matches on this pair)
+    single = Matcher("light", device="cpu", max_size=0, prewarp="none", precision="fp32", min_verified=0)
+    first = single.match(a, b)
     two = Matcher("light", device="cpu", max_size=0, prewarp="similarity", precision="fp32")
     second = two.match(a, b)
     err1 = homography_transfer_error(H, first.keypoints0, first.keypoints1)
