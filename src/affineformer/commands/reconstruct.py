@@ -73,6 +73,10 @@ def run(args: argparse.Namespace) -> int:
     from ..sfm import list_images, make_pairs, parse_shard, shard_pairs
     from ..sfm.pipeline import match_pairs, reconstruct_from_cache
 
+    if getattr(args, "min_verified", None) is None:
+        # COLMAP verifies every pair itself (15 inliers); a pair-level overlap check tuned for two-view
+        # use would drop weak but useful edges of the view graph
+        args.min_verified = 0
     if args.quantum <= 0:
         raise UserError(f"--quantum must be positive, got {args.quantum}")
     if args.min_matches < 1:
