@@ -21,14 +21,10 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import UserError
-from .benchmarks import Benchmark, PosePair
+from .benchmarks import Benchmark, PosePair, subsample
 
 RESIZE = 640
 NONOVERLAP_PER_SCENE_PAIR = 3
-
-
-def _spread(n: int, k: int) -> list[int]:
-    return sorted({int(round(x)) for x in np.linspace(0, n - 1, min(n, k))})
 
 
 class RealPose(Benchmark):
@@ -76,7 +72,8 @@ class RealPose(Benchmark):
         if nonoverlap:
             for a, b in combinations(built, 2):
                 na, nb = len(self._model(a).names), len(self._model(b).names)
-                ia, ib = _spread(na, NONOVERLAP_PER_SCENE_PAIR), _spread(nb, NONOVERLAP_PER_SCENE_PAIR)
+                ia = subsample(list(range(na)), NONOVERLAP_PER_SCENE_PAIR)
+                ib = subsample(list(range(nb)), NONOVERLAP_PER_SCENE_PAIR)
                 keys += [(a, i, b, j) for i, j in zip(ia, ib, strict=False)]
         super().__init__(keys, max_pairs)
 

@@ -78,14 +78,14 @@ def evaluate_pair(
     """Match one pair with ``method``, estimate the model, append the errors to ``rec``."""
     t0 = time.perf_counter()
     k0, k1, sc = method.match(pair.image0, pair.image1)
-    rec.seconds.append(time.perf_counter() - t0)
+    seconds = time.perf_counter() - t0
     k0, k1, sc = _top_k(
         np.asarray(k0, np.float64), np.asarray(k1, np.float64), np.asarray(sc, np.float64), cfg.top_k
     )
     if not pair.info.get("overlap", True):  # different scenes: every match is wrong, count them
-        rec.seconds.pop()
         rec.nonoverlap.append((pair.name, len(k0)))
         return
+    rec.seconds.append(seconds)
     rec.pairs.append(pair.name)
     rec.num_matches.append(len(k0))
     if isinstance(pair, PosePair):

@@ -336,6 +336,7 @@ class Matcher:
             for b, (im0, im1) in enumerate(chunk):
                 sel = out["batch_indexes"] == b
                 pair = {k: out[k][sel] for k in ("keypoints0", "keypoints1", "confidence")}
+                log: dict = {}  # the prewarp's decision, with the F-inliers it counted on the way
                 if prewarp:  # the second pass runs on the pair at its own size
                     (h0, w0), (h1, w1) = im0.image.shape, im1.image.shape
                     second = rematch(
@@ -345,25 +346,30 @@ class Matcher:
                         pair,
                         self.prewarp,
                         features=(_own_features(out, batch, 0, b, im0), _own_features(out, batch, 1, b, im1)),
+                        log=log,
                     )
                     pair = second if second is not None else pair
-                results.append(self._result(self._calibrated(pair), im0, im1, out, b, with_intermediates))
+                kept = "verified_second" if log.get("decision") == "warped" else "verified_first"
+                pair = self._calibrated(self._verified(pair, log.get(kept)))
+                results.append(self._result(pair, im0, im1, out, b, with_intermediates))
         return results
 
-    def _verified(self, pair: dict) -> dict:
-        """``pair``, or no matches when fewer than ``min_verified`` of them pass F-verification."""
+    def _verified(self, pair: dict, num_verified: int | None = None) -> dict:
+        """``pair``, or no matches when fewer than ``min_verified`` of them pass F-verification.
+        ``num_verified``: their F-inlier count where the prewarp already counted it (None: count)."""
         if self.min_verified <= 0:
             return pair
-        from .prewarp import verified_inliers
+        if num_verified is None:
+            from .prewarp import verified_inliers
 
-        k0, k1 = (pair[k].double().cpu().numpy() for k in ("keypoints0", "keypoints1"))
-        if int(verified_inliers(k0, k1).sum()) >= self.min_verified:
+            k0, k1 = (pair[k].double().cpu().numpy() for k in ("keypoints0", "keypoints1"))
+            num_verified = int(verified_inliers(k0, k1).sum())
+        if num_verified >= self.min_verified:
             return pair
         return {k: pair[k][:0] for k in ("keypoints0", "keypoints1", "confidence")}
 
     def _calibrated(self, pair: dict) -> dict:
         """``pair`` with its confidence mapped by the weights' calibration and ``min_confidence`` applied."""
-        pair = self._verified(pair)
         if self.calibration is None and self.min_confidence <= 0.0:
             return pair
         import torch

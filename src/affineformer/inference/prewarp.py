@@ -42,7 +42,7 @@ import numpy as np
 import torch
 
 from .. import ransac
-from ..geometry import apply_homography, clamp_to_image, image_corners, no_autocast
+from ..geometry import apply_homography, clamp_to_image, homography_transfer_error, image_corners, no_autocast
 from . import PREWARP_MODES as MODES
 
 #: Fewest first-pass matches from which a transform is fitted.
@@ -76,7 +76,7 @@ def explained_share(
     :data:`FIT_THRESHOLD_PX` (0 when there are none)."""
     if not inliers.any():
         return 0.0
-    err = np.linalg.norm(apply_homography(T, keypoints0[inliers])[0] - keypoints1[inliers], axis=1)
+    err = homography_transfer_error(T, keypoints0[inliers], keypoints1[inliers])
     return float(np.mean(err < FIT_THRESHOLD_PX))
 
 
