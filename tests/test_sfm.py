@@ -332,3 +332,22 @@ def test_match_cache_key_follows_the_weights_file(tmp_path):
         device="cpu",
     )
     assert "affineformer-light.safetensors" in matcher_settings(shipped)
+
+
+def test_reconstruct_turns_the_overlap_check_off_unless_asked(tmp_path):
+    """COLMAP verifies every pair itself: the matcher's two-view overlap check (the weights' default
+    ``min_verified_matches``) is off in ``reconstruct`` unless ``--min-verified`` is given, and the
+    value is part of the match cache key."""
+    from affineformer import cli
+    from affineformer.commands.reconstruct import matcher_settings, run
+    from affineformer.errors import UserError
+
+    parser = cli.build_parser()
+    for given, expected in ((None, 0), (40, 40)):
+        argv = ["reconstruct", str(tmp_path), str(tmp_path / "out"), "--quantum", "0"]
+        args = parser.parse_args(argv + ([] if given is None else ["--min-verified", str(given)]))
+        assert args.min_verified == given
+        with pytest.raises(UserError, match="quantum"):  # stops at the first option check
+            run(args)
+        assert args.min_verified == expected
+        assert f'"min_verified": {expected}' in matcher_settings(args)
