@@ -1,12 +1,14 @@
 #!/usr/bin/env python3
 """Build the ``real`` pose benchmark: fetch the real scenes, reconstruct them with COLMAP, pick pairs.
 
-For every scene of :data:`affineformer.data.real.SCENES` (or ``--only``): ``pip download`` its
-archive, read the video frames or photos, run pycolmap (SIFT, matching, incremental mapping with
+For every scene of :data:`affineformer.data.real.SCENES` (or ``--only``; the ``train`` scene is what
+the ``real`` training source reads, the others are the benchmark): ``pip download`` (or
+``apt-get download``) its archive, read the video frames or photos, run pycolmap (SIFT, matching,
+incremental mapping with
 bundle adjustment, undistortion; needs ``pip install -e ".[sfm]"``) and select the pose pairs
 (``PairRule``). Prints each reconstruction's registered/total images, points and mean reprojection
 error, and writes them to ``CACHE/manifest.json``. Built scenes are reused (``--force`` rebuilds).
-About 3 minutes on 2 cores.
+About 3 minutes on 2 cores for the benchmark scenes, 4 more for the train scene.
 
 Usage::
 

@@ -338,9 +338,9 @@ def test_versions_and_cached_downloads(tmp_path):
     with pytest.raises(DeniedSourceError):
         archives.download_deb("visp-images-data", str(debs), skip_download=True)
     whl = _wheel(wheels / "test_wheel-2.0-py3-none-any.whl", {"x": b""})
-    assert archives.download_wheel("test-wheel==2.0", "test-wheel", str(wheels), True) == str(whl)
+    assert archives.download_pypi("test-wheel==2.0", "test-wheel", str(wheels), True) == str(whl)
     with pytest.raises(FileNotFoundError, match="--skip-download"):
-        archives.download_wheel("test-wheel==2.1", "test-wheel", str(wheels), True)
+        archives.download_pypi("test-wheel==2.1", "test-wheel", str(wheels), True)
 
 
 # --------------------------------------------------------------------------------------------

@@ -34,6 +34,12 @@ Keyword arguments per ``type`` (all optional unless marked *required*):
     (min, max) range drawn per item), ``texture_dir`` (None: procedural textures; else a folder or
     a list of image files), ``texture_split`` ("train" | "val" | "all", default "train"),
     ``holdout`` (0.2), ``supersample`` (2), ``photometric`` (False, or True / a PhotometricConfig).
+``"real"`` (:class:`~affineformer.data.real.dataset.RealTracksDataset`)
+    ``root`` (the real-scene cache, default ``~/.cache/affineformer/real``), ``scenes`` (default:
+    every ``train`` scene; validation and test scenes are refused), ``size`` ((384, 288) as (W, H)),
+    ``zoom`` ((1.0, 1.0): per-view zoom over the fitting scale, then a random crop), ``length`` (None:
+    number of pairs), ``seed`` (None), ``photometric`` (True), ``max_tracks`` (1024), ``swap`` (True).
+    Sparse supervision: ``tracks0``, ``tracks1``, ``tracks_valid`` instead of depth maps.
 """
 
 from __future__ import annotations
@@ -46,7 +52,7 @@ from ..errors import UserError
 if TYPE_CHECKING:  # the package itself imports no torch: scripts/fetch_training_photos.py stays light
     from torch.utils.data import Dataset
 
-DATASET_TYPES = ("megadepth", "scannet", "homography", "synthetic")
+DATASET_TYPES = ("megadepth", "scannet", "homography", "synthetic", "real")
 
 __all__ = ["DATASET_TYPES", "build_dataset"]
 
@@ -66,6 +72,8 @@ def build_dataset(type: str, **kwargs: Any) -> Dataset:
         from .homography import HomographyDataset as cls
     elif name == "synthetic":
         from .synthetic import SyntheticSceneDataset as cls
+    elif name == "real":
+        from .real.dataset import RealTracksDataset as cls
     else:
         raise UserError(f"unknown dataset type {type!r}; expected one of {', '.join(DATASET_TYPES)}")
     try:

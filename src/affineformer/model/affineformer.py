@@ -175,14 +175,23 @@ class AffineFormer(nn.Module):
             cfg.max_matches,
         )
 
-    def refine(self, feats: dict, b_ids: torch.Tensor, i_ids: torch.Tensor, j_ids: torch.Tensor) -> dict:
+    def refine(
+        self,
+        feats: dict,
+        b_ids: torch.Tensor,
+        i_ids: torch.Tensor,
+        j_ids: torch.Tensor,
+        keypoints0: torch.Tensor | None = None,
+    ) -> dict:
         """Refine coarse matches ``(b, i, j)``: keypoints0 / center1 / offset / keypoints1 (K, 2).
 
         ``offset`` is ``(keypoints1 - center1) / R`` (R: the refiner's window radius in pixels). With
         ``config.fine_iterations`` = n > 1 the refiner runs n times, each time on the target window
         centred on the previous estimate (the first pass is the paper's refinement).
+        ``keypoints0`` ``(K, 2)``: source points inside cells ``i`` to refine instead of the cell
+        centres (training on sparse tracks queries the refiner where the ground truth is known).
         """
-        center0 = cell_centers_px(i_ids, feats["hw0_c"][1])
+        center0 = cell_centers_px(i_ids, feats["hw0_c"][1]) if keypoints0 is None else keypoints0.float()
         center1 = cell_centers_px(j_ids, feats["hw1_c"][1])
         radius = self.fine_radius_px
         source = self.refiner.source(feats["feat_f0"], b_ids, center0)  # the same for every pass

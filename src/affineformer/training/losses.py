@@ -1,4 +1,5 @@
-"""Training losses of Sec. 3.5 and the supplement: ``L = L_ce + L_f + lambda1 L_cs + lambda2 L_flow``.
+"""Training losses of Sec. 3.5 and the supplement: ``L = L_ce + L_f + lambda1 L_cs + lambda2 L_flow``,
+plus the project's ``L_epi`` for real footage without depth (off unless ``lambda_epi > 0``).
 
 Every loss casts its inputs to fp32 first and uses no large sentinel constants, so it stays finite
 when the network runs in fp16 / bf16. Units: coarse positions and flows are in 1/8-grid cells (the
@@ -41,6 +42,9 @@ class LossConfig:
     fine_max_matches: int = 1024
     fine_min_gt: int = 200
     fine_pred_threshold: float = 0.2
+    # L_epi (not in the paper): batches with sparse tracks only (real footage without depth); the
+    # refined predicted matches' distance to their epipolar line, in units of R. 0 switches it off.
+    lambda_epi: float = 0.0
 
     def __post_init__(self) -> None:
         if self.cs_units not in ("cells", "normalized"):
@@ -192,6 +196,18 @@ def fine_loss(offset: torch.Tensor, offset_gt: torch.Tensor, valid: torch.Tensor
     return (offset.float()[mask] - offset_gt.float()[mask]).pow(2).sum(-1).mean()
 
 
+def epipolar_loss(distance: torch.Tensor, valid: torch.Tensor, radius: float) -> torch.Tensor:
+    """``L_epi`` (the project's addition for real footage without depth, not a paper equation): mean
+    over ``valid`` matches of ``(d / R)^2``, ``d`` ``(K,)`` the pixel distance of the refined point from
+    the epipolar line of its source point (:func:`~affineformer.training.supervision.epipolar_line_distance`).
+    It constrains the fine stage on matches that no track supervises, in the one direction the pose
+    fixes; ~0 when every refined point lies on its line."""
+    mask = valid.bool()
+    if not mask.any():
+        return _zero_like_graph(distance)
+    return (distance.float()[mask] / radius).pow(2).mean()
+
+
 def padding_weight(mask0_c: torch.Tensor | None, mask1_c: torch.Tensor | None) -> torch.Tensor | None:
     """``(B, N, M)`` bool outer product of the valid-cell masks (None when no mask is given)."""
     if mask0_c is None or mask1_c is None:
@@ -212,7 +228,10 @@ def total_loss(
         feats: ``model.extract`` output (``conf_matrix``, ``sim_matrix``, ``flows``, ``hw1_c``, masks).
         coarse_gt: :func:`~affineformer.training.supervision.coarse_ground_truth` (with ``conf_matrix_gt``).
         flow_gt: :func:`~affineformer.training.supervision.flow_ground_truth` (needed when ``cfg.flow``).
-        fine: dict with ``offset``, ``offset_gt`` ``(K, 2)`` and ``valid`` ``(K,)`` (when ``cfg.fine``).
+        fine: dict with ``offset``, ``offset_gt`` ``(K, 2)`` and ``valid`` ``(K,)`` (when ``cfg.fine``);
+            with sparse tracks also ``epi_distance``, ``epi_valid`` ``(K',)`` and ``radius`` (``L_epi``,
+            when ``cfg.lambda_epi > 0``). A ``conf_weight`` in ``coarse_gt`` (sparse tracks: the known
+            entries) restricts ``L_ce``'s negatives.
 
     Returns:
         dict with ``loss`` and the unweighted terms ``loss_ce``, ``loss_f``, ``loss_cs``, ``loss_flow``
@@ -234,14 +253,20 @@ def _total_loss(cfg, feats, coarse_gt, flow_gt, fine) -> dict[str, torch.Tensor]
         loss = value * weight if loss is None else loss + value * weight
 
     if cfg.coarse:
+        weight = padding_weight(mask0_c, mask1_c)
+        if "conf_weight" in coarse_gt:
+            weight = coarse_gt["conf_weight"] if weight is None else weight & coarse_gt["conf_weight"]
         add("loss_ce", focal_loss(
-            feats["conf_matrix"], coarse_gt["conf_matrix_gt"], padding_weight(mask0_c, mask1_c),
+            feats["conf_matrix"], coarse_gt["conf_matrix_gt"], weight,
             cfg.focal_alpha, cfg.focal_gamma, cfg.pos_weight, cfg.neg_weight,
         ), 1.0)
     if cfg.fine:
         if fine is None:
             raise ValueError("the fine loss is on but no fine predictions were given")
         add("loss_f", fine_loss(fine["offset"], fine["offset_gt"], fine["valid"]), 1.0)
+        if cfg.lambda_epi > 0 and "epi_distance" in fine:
+            epi = epipolar_loss(fine["epi_distance"], fine["epi_valid"], fine["radius"])
+            add("loss_epi", epi, cfg.lambda_epi)
     if cfg.spatial_softmax:
         add("loss_cs", spatial_softmax_loss(
             feats["sim_matrix"], coarse_gt["b_ids"], coarse_gt["i_ids"], coarse_gt["j_ids"],

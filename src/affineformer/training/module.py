@@ -13,7 +13,14 @@ from ..model.matching import mutual_nearest_matches
 from .config import OptimSection, _listify, section_from_dict
 from .losses import LossConfig, total_loss
 from .schedule import WarmupMultiStep
-from .supervision import coarse_ground_truth, fine_ground_truth, flow_ground_truth
+from .supervision import (
+    coarse_ground_truth,
+    epipolar_line_distance,
+    fine_ground_truth,
+    fine_ground_truth_tracks,
+    flow_ground_truth,
+    has_tracks,
+)
 
 
 def sample_fine_matches(
@@ -87,7 +94,9 @@ class AffineFormerModule(L.LightningModule):
         coarse_gt = coarse_ground_truth(batch, hw0, hw1, feats["mask0_c"], feats["mask1_c"], dense=cfg.coarse)
         flow_gt = flow_ground_truth(batch, hw0, hw1) if cfg.flow else None
         fine = None
-        if cfg.fine:
+        if cfg.fine and has_tracks(batch):
+            fine = self._fine_on_tracks(feats, coarse_gt, batch)
+        elif cfg.fine:
             pred = mutual_nearest_matches(feats["conf_matrix"].detach(), cfg.fine_pred_threshold, hw0, hw1,
                                           feats["mask0_c"], feats["mask1_c"])
             gt_ids = (coarse_gt["b_ids"], coarse_gt["i_ids"], coarse_gt["j_ids"])
@@ -100,6 +109,32 @@ class AffineFormerModule(L.LightningModule):
         out = total_loss(cfg, feats, coarse_gt, flow_gt, fine)
         out["num_gt"] = torch.tensor(float(coarse_gt["b_ids"].numel()), device=out["loss"].device)
         return out
+
+    def _fine_on_tracks(self, feats: dict, coarse_gt: dict, batch: dict) -> dict:
+        """Fine supervision of a batch with sparse tracks (real footage, no depth).
+
+        ``L_f`` on up to ``fine_max_matches`` ground-truth matches, each refined from its track's
+        image-0 end (the only points whose target is known); ``L_epi`` on up to as many predicted
+        matches whose coarse target lies within ``R`` of its epipolar line (farther ones are wrong at
+        the coarse level, which ``L_ce`` handles).
+        """
+        cfg, radius = self.loss_cfg, self.model.fine_radius_px
+        n_gt = coarse_gt["b_ids"].numel()
+        pick = torch.randperm(n_gt, device=coarse_gt["b_ids"].device)[: cfg.fine_max_matches]
+        b, i, j = (coarse_gt[k][pick] for k in ("b_ids", "i_ids", "j_ids"))
+        ref = self.model.refine(feats, b, i, j, keypoints0=coarse_gt["track0"][pick])
+        offset_gt, valid = fine_ground_truth_tracks(coarse_gt["track1"][pick], ref["center1"], radius)
+        fine = {"offset": ref["offset"], "offset_gt": offset_gt, "valid": valid, "radius": radius}
+        if cfg.lambda_epi > 0:
+            pred = mutual_nearest_matches(feats["conf_matrix"].detach(), cfg.fine_pred_threshold,
+                                          feats["hw0_c"], feats["hw1_c"], feats["mask0_c"], feats["mask1_c"])
+            keep = torch.randperm(pred["b_ids"].numel(), device=b.device)[: cfg.fine_max_matches]
+            pb, pi, pj = (pred[k][keep] for k in ("b_ids", "i_ids", "j_ids"))
+            ref_p = self.model.refine(feats, pb, pi, pj)
+            near = epipolar_line_distance(ref_p["keypoints0"], ref_p["center1"], pb, batch) < radius
+            fine["epi_distance"] = epipolar_line_distance(ref_p["keypoints0"], ref_p["keypoints1"], pb, batch)
+            fine["epi_valid"] = near
+        return fine
 
     def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:
         out = self.compute_losses(batch)

@@ -11,6 +11,14 @@ known (> 0), it projects in front of the other camera, inside the other image an
 and the depth read there agrees with the projected depth (relative error below ``depth_tol``); the last
 test rejects points hidden behind a closer surface.
 
+A third path serves real footage without depth (:mod:`affineformer.data.real.dataset`): the batch
+carries sparse correspondences ``tracks0`` / ``tracks1`` ``(B, P, 2)`` with ``tracks_valid`` ``(B, P)``
+(COLMAP tracks seen in both images). Coarse matches are then the cells of the two ends of each track,
+and only the rows and columns of those cells are known (``conf_weight``); the flow is read from the
+nearest track within ``FLOW_TRACK_RADIUS`` pixels of a 1/32 cell centre; the fine stage is queried at
+the tracks themselves (:func:`fine_ground_truth_tracks`), and matches without a track are held to the
+epipolar line of the pair's relative pose (:func:`epipolar_line_distance`).
+
 All functions are pure and batched; points of several pairs are passed flat with a batch index
 ``b_ids`` so that the same code serves dense grids and sparse match lists.
 """
@@ -23,6 +31,21 @@ from ..geometry import grid_coordinates, grid_to_pixel, no_autocast, pixel_to_gr
 
 COARSE_STRIDE = 8
 FLOW_STRIDE = 32
+#: Largest distance (pixels) between a 1/32 cell centre and the track that gives its flow. The track's
+#: flow is carried over unchanged, so the error grows with the distance times the local change of
+#: scale/rotation between the views: 8 px is a quarter of the cell and 1 coarse cell.
+FLOW_TRACK_RADIUS = 8.0
+
+
+def has_tracks(batch: dict) -> bool:
+    """Whether ``batch`` is supervised by sparse correspondences (``tracks0``) instead of a warp."""
+    return "tracks0" in batch
+
+
+def track_points(batch: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The valid tracks of a batch, flat: ``b_ids`` ``(K,)``, pixels in image 0 and 1 ``(K, 2)``."""
+    b, k = batch["tracks_valid"].bool().nonzero(as_tuple=True)
+    return b, batch["tracks0"][b, k].float(), batch["tracks1"][b, k].float()
 
 
 def _pixel_index(pts: torch.Tensor, h: int, w: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -201,6 +224,8 @@ def coarse_ground_truth(
         image 1 of the cell centres of image 0 with ``warp0_valid`` ``(B, N)`` (before the mutual
         test); ``conf_matrix_gt`` ``(B, N, M)`` bool when ``dense``.
     """
+    if has_tracks(batch):
+        return coarse_ground_truth_tracks(batch, hw0_c, hw1_c, mask0_c, mask1_c, dense)
     B = _batch_size(batch)
     device = batch["image0"].device
     N, M = hw0_c[0] * hw0_c[1], hw1_c[0] * hw1_c[1]
@@ -246,8 +271,11 @@ def flow_ground_truth(batch: dict, hw0_c: tuple[int, int], hw1_c: tuple[int, int
     grid sizes (multiples of 4), so the 1/32 grids are ``(H8 / 4, W8 / 4)``.
 
     Returns ``flow0`` ``(B, H32_0, W32_0, 2)``, ``valid0`` ``(B, H32_0, W32_0)`` bool, ``flow1``,
-    ``valid1`` for image 1; invalid entries hold 0.
+    ``valid1`` for image 1; invalid entries hold 0. With sparse tracks, see
+    :func:`flow_ground_truth_tracks`.
     """
+    if has_tracks(batch):
+        return flow_ground_truth_tracks(batch, hw0_c, hw1_c)
     B = _batch_size(batch)
     device = batch["image0"].device
     ratio = FLOW_STRIDE // COARSE_STRIDE
@@ -278,3 +306,141 @@ def fine_ground_truth(
     offset = (warped - center1.detach().float()) / radius
     valid = valid & (offset.abs().amax(-1) < 1.0)
     return offset, valid
+
+
+# --------------------------------------------------------------------------------------------
+# Sparse correspondences (real footage: COLMAP tracks, no depth)
+# --------------------------------------------------------------------------------------------
+
+
+def coarse_ground_truth_tracks(
+    batch: dict,
+    hw0_c: tuple[int, int],
+    hw1_c: tuple[int, int],
+    mask0_c: torch.Tensor | None = None,
+    mask1_c: torch.Tensor | None = None,
+    dense: bool = True,
+) -> dict:
+    """Coarse matches from sparse tracks: the cell of each track's end in image 0 matches the cell of
+    its end in image 1.
+
+    A cell whose tracks point to different cells of the other image is ambiguous and left out (on
+    both sides), so the matches are one-to-one. Only the rows and columns of matched cells are known:
+    every other entry of such a row or column is a negative, and entries of two cells without a track
+    are unknown (a matcher may rightly match textureless cells that SIFT never tracked).
+
+    Returns the dict of :func:`coarse_ground_truth` (``warp0`` is 0 and ``warp0_valid`` False: there is
+    no warp of cell centres) plus ``conf_weight`` ``(B, N, M)`` bool (the known entries; only with
+    ``dense``) and, per match, ``track0`` / ``track1`` ``(K, 2)``: the pixels of one of its tracks
+    (the one listed first), where the fine stage is supervised.
+    """
+    B = _batch_size(batch)
+    device = batch["image0"].device
+    N, M = hw0_c[0] * hw0_c[1], hw1_c[0] * hw1_c[1]
+    b, p0, p1 = track_points(batch)
+    i, in0 = _cell_index(p0, hw0_c, COARSE_STRIDE)
+    j, in1 = _cell_index(p1, hw1_c, COARSE_STRIDE)
+    ok = in0 & in1
+    if mask0_c is not None:
+        ok = ok & mask0_c.bool()[b, i]
+    if mask1_c is not None:
+        ok = ok & mask1_c.bool()[b, j]
+    b, i, j, p0, p1 = b[ok], i[ok], j[ok], p0[ok], p1[ok]
+    pair = (b * N + i) * M + j
+    uniq, inverse = torch.unique(pair, return_inverse=True)
+    row = torch.div(uniq, M, rounding_mode="floor")  # b * N + i
+    col = torch.div(uniq, N * M, rounding_mode="floor") * M + uniq % M  # b * M + j
+    one_to_one = (torch.bincount(row, minlength=B * N)[row] == 1) & (
+        torch.bincount(col, minlength=B * M)[col] == 1
+    )
+    first = torch.full((uniq.numel(),), pair.numel(), dtype=torch.long, device=device)
+    first = first.scatter_reduce(0, inverse, torch.arange(pair.numel(), device=device), reduce="amin")
+    first = first[one_to_one]
+    b_ids, i_ids, j_ids = b[first], i[first], j[first]
+    matches0 = torch.full((B, N), -1, dtype=torch.long, device=device)
+    matches1 = torch.full((B, M), -1, dtype=torch.long, device=device)
+    matches0[b_ids, i_ids] = j_ids
+    matches1[b_ids, j_ids] = i_ids
+    out = {
+        "b_ids": b_ids, "i_ids": i_ids, "j_ids": j_ids, "matches0": matches0, "matches1": matches1,
+        "warp0": torch.zeros(B, N, 2, device=device),
+        "warp0_valid": torch.zeros(B, N, dtype=torch.bool, device=device),
+        "track0": p0[first], "track1": p1[first],
+    }
+    if dense:
+        gt = torch.zeros(B, N, M, dtype=torch.bool, device=device)
+        gt[b_ids, i_ids, j_ids] = True
+        out["conf_matrix_gt"] = gt
+        out["conf_weight"] = (matches0 >= 0)[:, :, None] | (matches1 >= 0)[:, None, :]
+    return out
+
+
+def flow_ground_truth_tracks(batch: dict, hw0_c: tuple[int, int], hw1_c: tuple[int, int]) -> dict:
+    """1/32 flow from sparse tracks (the output of :func:`flow_ground_truth`).
+
+    A 1/32 cell centre ``c`` of the source image takes the nearest track ``(x_src, x_dst)`` within
+    :data:`FLOW_TRACK_RADIUS` pixels and the flow ``x_dst + (c - x_src)`` (the track's displacement
+    carried over), in the other image's 1/8 grid coordinates; cells without such a track are invalid.
+    """
+    B = _batch_size(batch)
+    device = batch["image0"].device
+    ratio = FLOW_STRIDE // COARSE_STRIDE
+    valid_t = batch["tracks_valid"].bool()
+    out = {}
+    for src, hw in ((0, hw0_c), (1, hw1_c)):
+        h32, w32 = hw[0] // ratio, hw[1] // ratio
+        centres = grid_to_pixel(grid_coordinates(h32, w32, device=device).reshape(-1, 2), FLOW_STRIDE)
+        flow = torch.zeros(B, h32 * w32, 2, device=device)
+        valid = torch.zeros(B, h32 * w32, dtype=torch.bool, device=device)
+        for k in range(B):
+            t_src = batch[f"tracks{src}"][k][valid_t[k]].float()
+            t_dst = batch[f"tracks{1 - src}"][k][valid_t[k]].float()
+            if t_src.shape[0] == 0:
+                continue
+            dist, nn = torch.cdist(centres, t_src).min(dim=1)
+            valid[k] = dist <= FLOW_TRACK_RADIUS
+            flow[k] = pixel_to_grid(t_dst[nn] + (centres - t_src[nn]), COARSE_STRIDE) * valid[k, :, None]
+        out[f"flow{src}"] = flow.view(B, h32, w32, 2)
+        out[f"valid{src}"] = valid.view(B, h32, w32)
+    return out
+
+
+def fine_ground_truth_tracks(
+    track1: torch.Tensor, center1: torch.Tensor, radius: float = 4.0
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Fine offsets ``(track1 - center1) / radius`` of refinements queried at the tracks' image-0 ends.
+
+    Args: track1: ``(K, 2)`` the tracks' pixels in image 1; center1: ``(K, 2)`` the matched cells'
+    centres (``model.refine(..., keypoints0=track0)["center1"]``). Returns ``offset_gt`` ``(K, 2)``
+    and ``valid`` ``(K,)`` (``max |offset_gt| < 1``, as :func:`fine_ground_truth`).
+    """
+    offset = (track1.float() - center1.detach().float()) / radius
+    return offset, torch.isfinite(offset).all(-1) & (offset.abs().amax(-1) < 1.0)
+
+
+def epipolar_line_distance(
+    pts0: torch.Tensor, pts1: torch.Tensor, b_ids: torch.Tensor, batch: dict
+) -> torch.Tensor:
+    """Distance in pixels ``(K,)`` of each ``pts1`` from the epipolar line of ``pts0`` in image 1.
+
+    ``F = K1^-T [t]_x R K0^-1`` from the batch's ``K0``, ``K1`` ``(B, 3, 3)`` and ``T_0to1``
+    ``(B, 4, 4)``; the line of ``x0`` is ``l = F x0`` and the distance ``|x1^T l| / ||l_{1:2}||``. Only
+    ``pts1`` moves when the refiner moves a match, so this one-sided distance is its residual.
+    Computed in fp32 under autocast.
+    """
+    with no_autocast(pts0.device):
+        T = batch["T_0to1"].float()[b_ids]
+        R, t = T[:, :3, :3], T[:, :3, 3]
+        zero = torch.zeros_like(t[:, 0])
+        tx = torch.stack([
+            torch.stack([zero, -t[:, 2], t[:, 1]], -1),
+            torch.stack([t[:, 2], zero, -t[:, 0]], -1),
+            torch.stack([-t[:, 1], t[:, 0], zero], -1),
+        ], dim=1)
+        K0inv = torch.linalg.inv(batch["K0"].float())[b_ids]
+        K1invT = torch.linalg.inv(batch["K1"].float())[b_ids].transpose(1, 2)
+        F = K1invT @ tx @ R @ K0inv
+        x0 = torch.cat([pts0.float(), torch.ones_like(pts0[:, :1]).float()], -1)
+        x1 = torch.cat([pts1.float(), torch.ones_like(pts1[:, :1]).float()], -1)
+        line = (F @ x0[..., None])[..., 0]
+        return (x1 * line).sum(-1).abs() / line[:, :2].norm(dim=-1).clamp(min=1e-12)

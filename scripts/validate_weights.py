@@ -1,0 +1,121 @@
+#!/usr/bin/env python3
+"""Compare a candidate weights file with the shipped one on validation pairs, under a fixed rule.
+
+    python scripts/validate_weights.py CANDIDATE.safetensors [--baseline PATH] [--pose-pairs 48]
+        [--homography-pairs 24] [--output runs/validate-weights.json]
+
+Both files run as the shipped matcher (the baseline's inference metadata, which is written into the
+candidate file first when it differs; precision "auto"), in one process, on validation data only:
+the real ``val`` scenes (scripts/build_real_benchmark.py), rendered
+scenes of stream 777 and homographies of the training photos of stream 777 (never the benchmarks'
+streams or the held-out photos). The rule of docs/design.md "Real footage in training" decides:
+the candidate wins if its real-val pose AUC@10 is at least ``--min-gain`` (1.0) higher, its rendered
+pose AUC@10 at most ``--pose-slack`` (2.0) lower and its photo-homography AUC@3px at most
+``--homography-slack`` (1.0) lower. Exit status 0 either way; the verdict is the last line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+VALIDATION_SEED = 777
+
+
+def verdict(
+    base: dict, cand: dict, min_gain: float, pose_slack: float, homography_slack: float
+) -> tuple[bool, list[str]]:
+    """Whether ``cand`` beats ``base`` under the rule, and one line per criterion.
+
+    ``base`` / ``cand``: ``{"real-val": {"auc@10": ...}, "rendered-777": {...},
+    "photo-homography-777": {"auc@3px": ...}}``.
+    """
+    checks = [
+        ("real-val", "auc@10", lambda d: d >= min_gain, f">= +{min_gain:g}"),
+        ("rendered-777", "auc@10", lambda d: d >= -pose_slack, f">= -{pose_slack:g}"),
+        ("photo-homography-777", "auc@3px", lambda d: d >= -homography_slack, f">= -{homography_slack:g}"),
+    ]
+    ok, lines = True, []
+    for bench, key, test, need in checks:
+        diff = cand[bench][key] - base[bench][key]
+        passed = bool(test(diff))
+        ok &= passed
+        lines.append(f"{bench:22s} {key:8s} {base[bench][key]:5.1f} -> {cand[bench][key]:5.1f} "
+                     f"({diff:+.1f}, needs {need}): {'pass' if passed else 'FAIL'}")
+    return ok, lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("candidate", help="the candidate .safetensors file")
+    ap.add_argument("--baseline", default=None, help="default: the shipped weights")
+    ap.add_argument("--pose-pairs", type=int, default=48)
+    ap.add_argument("--homography-pairs", type=int, default=24)
+    ap.add_argument("--min-gain", type=float, default=1.0)
+    ap.add_argument("--pose-slack", type=float, default=2.0)
+    ap.add_argument("--homography-slack", type=float, default=1.0)
+    ap.add_argument("--cache-dir", default=str(Path("~/.cache/affineformer/validation").expanduser()))
+    ap.add_argument("--output", default=None, help="write both results as JSON here")
+    args = ap.parse_args(argv)
+
+    from affineformer.errors import UserError
+    from affineformer.evaluation.real import RealPose
+    from affineformer.evaluation.runner import EvalConfig, evaluate
+    from affineformer.evaluation.synthetic import SyntheticHomography, SyntheticPose
+    from affineformer.methods import build_method
+    from affineformer.weights import default_weights_path, read_inference_defaults, set_inference_defaults
+
+    try:
+        baseline = Path(args.baseline) if args.baseline else default_weights_path("light")
+        candidate = Path(args.candidate)
+        if not candidate.is_file():
+            raise UserError(f"candidate weights not found: {candidate}")
+        inference = read_inference_defaults(baseline)
+        if read_inference_defaults(candidate) != inference:
+            set_inference_defaults(candidate, inference)
+            print(f"wrote the baseline's inference defaults into {candidate}")
+        photos = Path("~/.cache/affineformer/photos/train-permissive.txt").expanduser()
+        if not photos.is_file():
+            raise UserError(f"{photos} not found: run python scripts/fetch_training_photos.py first")
+        benches = {
+            "real-val": RealPose(split="val", nonoverlap=False),
+            "rendered-777": SyntheticPose(
+                seed=VALIDATION_SEED, max_pairs=args.pose_pairs, cache_dir=args.cache_dir
+            ),
+            "photo-homography-777": SyntheticHomography(
+                seed=VALIDATION_SEED, data_root=photos, max_pairs=args.homography_pairs
+            ),
+        }
+        methods = []
+        for label, path in (("baseline", baseline), ("candidate", candidate)):
+            m = build_method("affineformer", weights=str(path))
+            m.name = label
+            methods.append(m)
+    except UserError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"baseline {baseline}\ncandidate {candidate}\ninference defaults (both): "
+          + ", ".join(f"{k}={v}" for k, v in inference.items() if k != "confidence_calibration"), flush=True)
+    results: dict = {"baseline": {}, "candidate": {}}
+    for name, bench in benches.items():
+        r = evaluate(bench, methods, EvalConfig(top_k=None), progress=False)
+        for m in methods:
+            row = {k: v for k, v in r["methods"][m.name].items() if "per_pair" not in k}
+            results[m.name][name] = row
+            keys = ("auc@5", "auc@10", "auc@20") if "auc@10" in row else ("auc@1px", "auc@3px", "auc@5px")
+            print(f"{name:22s} {m.name:10s} " + " ".join(f"{k} {row[k]:5.1f}" for k in keys)
+                  + f" matches {row['num_matches']:6.0f}", flush=True)
+    ok, lines = verdict(results["baseline"], results["candidate"], args.min_gain, args.pose_slack,
+                        args.homography_slack)
+    print("\n".join(lines))
+    if args.output:
+        Path(args.output).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.output).write_text(json.dumps(results, indent=1))
+    print(f"verdict: {'the candidate replaces the baseline' if ok else 'the baseline stays'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
