@@ -132,20 +132,23 @@ def matcher_settings(args: argparse.Namespace) -> str:
     precision it resolves to is."""
     import json
     import os
+    import warnings
 
     from ..runtime import resolve_device, resolve_precision
-    from ..weights import default_weights_path
+    from ..weights import resolve_weights
 
     weights = args.weights
     # a file (the shipped one for "default") is keyed by path, size and time, so new weights or new
     # inference defaults in its metadata (docs/design.md) never reuse stale matches
-    path = default_weights_path(args.variant) if weights.lower() == "default" else weights
     if weights.lower() != "none":
+        with warnings.catch_warnings():  # the Matcher itself warns when no file is shipped
+            warnings.simplefilter("ignore")
+            path = resolve_weights(args.variant, "default" if weights.lower() == "default" else weights)
         try:
             st = os.stat(path)
             weights = f"{weights}:{os.path.abspath(path)}:{st.st_size}:{int(st.st_mtime)}"
-        except OSError:
-            pass  # the Matcher reports the missing file (or warns that none is shipped)
+        except (OSError, TypeError):
+            pass  # the Matcher reports the missing file (TypeError: none shipped, path is None)
     return json.dumps(
         {
             "variant": args.variant,

@@ -29,6 +29,23 @@ def masked_avg_pool(
     return num / den.clamp_min(1.0 / (k * k)), den[:, 0] > 0
 
 
+def attention_weights(
+    q: torch.Tensor, k: torch.Tensor, mask: torch.Tensor | None = None, fp32_product: bool = False
+) -> torch.Tensor:
+    """The attention matrix of eq. 3, ``softmax(q k^T / sqrt(d))`` ``(..., N, M)``, softmax in fp32.
+
+    ``q`` ``(..., N, d)``, ``k`` ``(..., M, d)``, ``mask`` broadcastable to ``(..., N, M)`` (True =
+    attend; a fully masked row comes out uniform, never NaN). ``fp32_product``: also the product in
+    fp32 (where the weights give positions, eq. 7); otherwise it runs in the inputs' dtype.
+    """
+    if fp32_product:
+        q, k = q.float(), k.float()
+    logits = ((q @ k.transpose(-1, -2)) * q.shape[-1] ** -0.5).float()
+    if mask is not None:
+        logits = logits.masked_fill(~mask, torch.finfo(logits.dtype).min)
+    return logits.softmax(dim=-1)
+
+
 def dot_product_attention(
     q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Tensor | None = None
 ) -> torch.Tensor:
@@ -36,15 +53,12 @@ def dot_product_attention(
 
     PyTorch's fused kernel, except when training in bf16 / fp16 on a CPU: there its backward is 6x
     slower than the plain product (measured on 2 cores, the local attention's window shapes: 755 vs
-    121 ms forward + backward; fused fp32 127 ms), so the explicit form (softmax in fp32) is used.
+    121 ms forward + backward; fused fp32 127 ms), so :func:`attention_weights` times ``v`` is used.
     """
     low = q.dtype in (torch.bfloat16, torch.float16)
     if not (low and q.device.type == "cpu" and torch.is_grad_enabled()):
         return F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
-    logits = (q @ k.transpose(-1, -2)) * q.shape[-1] ** -0.5
-    if mask is not None:
-        logits = logits.masked_fill(~mask, float("-inf"))
-    return logits.float().softmax(dim=-1).to(v.dtype) @ v
+    return attention_weights(q, k, mask).to(v.dtype) @ v
 
 
 def channel_layer_norm(norm: nn.LayerNorm, x: torch.Tensor) -> torch.Tensor:
@@ -87,10 +101,7 @@ class MultiHeadAttention(nn.Module):
             # fp32 weights under autocast too: A_hat gives the flow's expected position (eq. 7); at 1/32
             # this matrix is small
             with no_autocast(q.device):
-                logits = (q.float() @ k.float().transpose(-1, -2)) * q.shape[-1] ** -0.5
-                if attn_mask is not None:
-                    logits = logits.masked_fill(~attn_mask, torch.finfo(logits.dtype).min)
-                weights = logits.softmax(dim=-1)
+                weights = attention_weights(q, k, attn_mask, fp32_product=True)
             out = weights.to(v.dtype) @ v
             a_hat = weights.mean(dim=1)
         else:
