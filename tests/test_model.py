@@ -278,3 +278,26 @@ def test_folding_batchnorm_keeps_the_function(variant):
     with torch.no_grad():
         for a, b in zip(net.backbone(x), folded.backbone(x), strict=True):
             torch.testing.assert_close(b, a, rtol=1e-4, atol=1e-4 * float(a.abs().max()))
+
+
+def test_interpolate_weights_known_answers(tmp_path):
+    from affineformer.weights import interpolate_weights, read_inference_defaults, read_state_dict
+
+    torch.manual_seed(0)
+    a_model, b_model = AffineFormer(model_config("light")), AffineFormer(model_config("light"))
+    b_model.refiner.head.bias.data.fill_(0.5)  # zero-initialised in both: a known mean
+    a = save_weights(a_model, tmp_path / "a.safetensors", inference={"match_threshold": 0.05})
+    b = save_weights(b_model, tmp_path / "b.safetensors")
+    sa, sb = read_state_dict(a)[0], read_state_dict(b)[0]
+    for alpha, expect in ((0.0, sa), (1.0, sb)):
+        s = read_state_dict(interpolate_weights(a, b, alpha, tmp_path / f"m{alpha}.safetensors"))[0]
+        assert all(torch.equal(s[k], expect[k]) for k in s)
+    m = interpolate_weights(a, b, 0.5, tmp_path / "m.safetensors")
+    sm = read_state_dict(m)[0]
+    assert torch.allclose(sm["refiner.head.bias"].float(), torch.full((2,), 0.25))
+    k = "refiner.head.weight"
+    torch.testing.assert_close(sm[k].float(), 0.5 * (sa[k].float() + sb[k].float()), atol=1e-3, rtol=0)
+    assert read_inference_defaults(m) == {"match_threshold": 0.05}  # A's metadata travels
+    with pytest.raises(UserError, match="different networks"):
+        interpolate_weights(a, save_weights(AffineFormer(model_config("full")), tmp_path / "f.safetensors"),
+                            0.5, tmp_path / "x.safetensors")

@@ -179,6 +179,27 @@ def _write_safetensors(state: dict, meta: dict, path: Path) -> Path:
     return path
 
 
+def interpolate_weights(
+    path_a: str | os.PathLike, path_b: str | os.PathLike, alpha: float, output: str | os.PathLike
+) -> Path:
+    """Write ``(1 - alpha) * A + alpha * B`` of two ``.safetensors`` files of the same network to
+    ``output`` (fp16; integer tensors such as BatchNorm's step counters from ``B``; A's metadata).
+
+    Weight-space interpolation between a model and its fine-tuned version (WiSE-FT); alpha 0 gives A,
+    1 gives B.
+    """
+    a, meta = _read_safetensors(Path(path_a))
+    b, _ = _read_safetensors(Path(path_b))
+    if a.keys() != b.keys() or any(a[k].shape != b[k].shape for k in a):
+        raise UserError(f"{path_a} and {path_b} hold different networks")
+    mixed = {
+        k: ((1.0 - alpha) * a[k].float() + alpha * b[k].float()).to(a[k].dtype) if a[k].is_floating_point()
+        else b[k].clone()
+        for k in a
+    }
+    return _write_safetensors(mixed, meta, Path(output))
+
+
 def read_state_dict(path: str | os.PathLike) -> tuple[dict[str, torch.Tensor], dict]:
     """State dict and config dict (may be empty) of a ``.safetensors`` file or a torch/Lightning ckpt."""
     path = Path(path)
