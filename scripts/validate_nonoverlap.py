@@ -2,7 +2,7 @@
 """Validation of the matcher's pair-level overlap check, ``min_verified`` (docs/design.md "Pairs that
 do not overlap").
 
-    python scripts/validate_nonoverlap.py [--candidates 20,40,80,160]
+    python scripts/validate_nonoverlap.py [--candidates 20,40,80,160] [--pose-pairs 24]
 
 The shipped matcher (its defaults, the check off) matches validation pairs only: ``real --split val``
 (with its pairs of different scenes), the rendered and photo-homography pairs of stream 777
@@ -25,6 +25,7 @@ import numpy as np
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--candidates", default="20,40,80,160")
+    ap.add_argument("--pose-pairs", type=int, default=24, help="rendered validation pairs (stream 777)")
     args = ap.parse_args(argv)
 
     from affineformer.data.common import read_gray, resize_image, resized_size
@@ -55,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
 
     benches = {
         "real-val": RealPose(split="val"),
-        "rendered-777": SyntheticPose(seed=777, max_pairs=24, cache_dir=cache),
+        "rendered-777": SyntheticPose(seed=777, max_pairs=args.pose_pairs, cache_dir=cache),
         "photo-homography-777": SyntheticHomography(seed=777, data_root=photos, max_pairs=24),
     }
     for name, bench in benches.items():
