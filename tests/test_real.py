@@ -171,7 +171,9 @@ def test_pseudo_ground_truth_recovers_the_poses_of_a_rendered_sequence(tmp_path)
     for k, T in enumerate(T_true):
         img = render_view(scene, atlas, K, T, w, h)["image"]
         cv2.imwrite(str(tmp_path / "images" / f"v{k:02d}.png"), np.round(img * 255).astype(np.uint8))
-    model, undistorted = reconstruct(tmp_path / "images", tmp_path / "work")
+    # one thread: COLMAP is deterministic for a seed only at a fixed thread count (a multithreaded run
+    # once registered one view 75 deg off)
+    model, undistorted = reconstruct(tmp_path / "images", tmp_path / "work", num_threads=1)
     assert model.stats["registered"] == n and model.stats["mean_reprojection_error_px"] < 0.5
     assert len(list(undistorted.iterdir())) == n
     assert abs(model.K[0, 0, 0] / K[0, 0] - 1) < 0.01  # the focal length, estimated, within 1 %
@@ -183,7 +185,7 @@ def test_pseudo_ground_truth_recovers_the_poses_of_a_rendered_sequence(tmp_path)
         return relative_pose_error(true, est[:3, :3], est[:3, 3])
 
     # the benchmark's pairs (>= 2 deg triangulation angle): rotation and translation direction within
-    # 0.2 deg on the median pair, within 0.5 / 1 deg on the worst (runs vary: COLMAP is multithreaded)
+    # 0.2 deg on the median pair, within 0.5 / 1 deg on the worst
     pairs = select_pairs(model)
     assert len(pairs) >= 30
     err = np.array([error(p["i"], p["j"]) for p in pairs])
