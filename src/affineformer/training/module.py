@@ -17,7 +17,7 @@ from .supervision import (
     coarse_ground_truth,
     epipolar_line_distance,
     fine_ground_truth,
-    fine_ground_truth_tracks,
+    fine_offsets,
     flow_ground_truth,
     has_tracks,
 )
@@ -123,7 +123,7 @@ class AffineFormerModule(L.LightningModule):
         pick = torch.randperm(n_gt, device=coarse_gt["b_ids"].device)[: cfg.fine_max_matches]
         b, i, j = (coarse_gt[k][pick] for k in ("b_ids", "i_ids", "j_ids"))
         ref = self.model.refine(feats, b, i, j, keypoints0=coarse_gt["track0"][pick])
-        offset_gt, valid = fine_ground_truth_tracks(coarse_gt["track1"][pick], ref["center1"], radius)
+        offset_gt, valid = fine_offsets(coarse_gt["track1"][pick], ref["center1"], radius)
         fine = {"offset": ref["offset"], "offset_gt": offset_gt, "valid": valid, "radius": radius}
         if cfg.lambda_epi > 0:
             pred = mutual_nearest_matches(feats["conf_matrix"].detach(), cfg.fine_pred_threshold,

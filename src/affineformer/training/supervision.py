@@ -16,8 +16,8 @@ carries sparse correspondences ``tracks0`` / ``tracks1`` ``(B, P, 2)`` with ``tr
 (COLMAP tracks seen in both images). Coarse matches are then the cells of the two ends of each track,
 and only the rows and columns of those cells are known (``conf_weight``); the flow is read from the
 nearest track within ``FLOW_TRACK_RADIUS`` pixels of a 1/32 cell centre; the fine stage is queried at
-the tracks themselves (:func:`fine_ground_truth_tracks`), and matches without a track are held to the
-epipolar line of the pair's relative pose (:func:`epipolar_line_distance`).
+the tracks themselves (:func:`fine_offsets` of the tracks' other ends), and matches without a track
+are held to the epipolar line of the pair's relative pose (:func:`epipolar_line_distance`).
 
 All functions are pure and batched; points of several pairs are passed flat with a batch index
 ``b_ids`` so that the same code serves dense grids and sparse match lists.
@@ -198,6 +198,22 @@ def _batch_size(batch: dict) -> int:
     return batch["image0"].shape[0]
 
 
+def _match_tensors(B: int, N: int, M: int, b_ids, i_ids, j_ids, dense: bool) -> dict:
+    """``matches0`` ``(B, N)`` / ``matches1`` ``(B, M)`` (index of the matched cell or -1) and, with
+    ``dense``, ``conf_matrix_gt`` ``(B, N, M)`` bool of one-to-one matches ``(b, i, j)`` ``(K,)``."""
+    device = b_ids.device
+    matches0 = torch.full((B, N), -1, dtype=torch.long, device=device)
+    matches1 = torch.full((B, M), -1, dtype=torch.long, device=device)
+    matches0[b_ids, i_ids] = j_ids
+    matches1[b_ids, j_ids] = i_ids
+    out = {"b_ids": b_ids, "i_ids": i_ids, "j_ids": j_ids, "matches0": matches0, "matches1": matches1}
+    if dense:
+        gt = torch.zeros(B, N, M, dtype=torch.bool, device=device)
+        gt[b_ids, i_ids, j_ids] = True
+        out["conf_matrix_gt"] = gt
+    return out
+
+
 def coarse_ground_truth(
     batch: dict,
     hw0_c: tuple[int, int],
@@ -248,18 +264,8 @@ def coarse_ground_truth(
     arange_n = torch.arange(N, device=device)[None]
     mutual = v0 & back_valid & (back == arange_n)
     b_ids, i_ids = mutual.nonzero(as_tuple=True)
-    j_ids = j_of_i[b_ids, i_ids]
-    matches0 = torch.where(mutual, j_of_i, torch.full_like(j_of_i, -1))
-    matches1 = torch.full((B, M), -1, dtype=torch.long, device=device)
-    matches1[b_ids, j_ids] = i_ids
-    out = {
-        "b_ids": b_ids, "i_ids": i_ids, "j_ids": j_ids, "matches0": matches0, "matches1": matches1,
-        "warp0": w0.view(B, N, 2), "warp0_valid": v0,
-    }
-    if dense:
-        gt = torch.zeros(B, N, M, dtype=torch.bool, device=device)
-        gt[b_ids, i_ids, j_ids] = True
-        out["conf_matrix_gt"] = gt
+    out = _match_tensors(B, N, M, b_ids, i_ids, j_of_i[b_ids, i_ids], dense)
+    out.update(warp0=w0.view(B, N, 2), warp0_valid=v0)
     return out
 
 
@@ -303,9 +309,8 @@ def fine_ground_truth(
         ``offset_gt`` ``(K, 2)`` and ``valid`` ``(K,)``: the warp is valid and ``max |offset_gt| < 1``.
     """
     warped, valid = warp_points(batch, keypoints0.detach().float(), b_ids, src=0)
-    offset = (warped - center1.detach().float()) / radius
-    valid = valid & (offset.abs().amax(-1) < 1.0)
-    return offset, valid
+    offset, near = fine_offsets(warped, center1, radius)
+    return offset, valid & near
 
 
 # --------------------------------------------------------------------------------------------
@@ -356,22 +361,15 @@ def coarse_ground_truth_tracks(
     first = torch.full((uniq.numel(),), pair.numel(), dtype=torch.long, device=device)
     first = first.scatter_reduce(0, inverse, torch.arange(pair.numel(), device=device), reduce="amin")
     first = first[one_to_one]
-    b_ids, i_ids, j_ids = b[first], i[first], j[first]
-    matches0 = torch.full((B, N), -1, dtype=torch.long, device=device)
-    matches1 = torch.full((B, M), -1, dtype=torch.long, device=device)
-    matches0[b_ids, i_ids] = j_ids
-    matches1[b_ids, j_ids] = i_ids
-    out = {
-        "b_ids": b_ids, "i_ids": i_ids, "j_ids": j_ids, "matches0": matches0, "matches1": matches1,
-        "warp0": torch.zeros(B, N, 2, device=device),
-        "warp0_valid": torch.zeros(B, N, dtype=torch.bool, device=device),
-        "track0": p0[first], "track1": p1[first],
-    }
+    out = _match_tensors(B, N, M, b[first], i[first], j[first], dense)
+    out.update(
+        warp0=torch.zeros(B, N, 2, device=device),
+        warp0_valid=torch.zeros(B, N, dtype=torch.bool, device=device),
+        track0=p0[first],
+        track1=p1[first],
+    )
     if dense:
-        gt = torch.zeros(B, N, M, dtype=torch.bool, device=device)
-        gt[b_ids, i_ids, j_ids] = True
-        out["conf_matrix_gt"] = gt
-        out["conf_weight"] = (matches0 >= 0)[:, :, None] | (matches1 >= 0)[:, None, :]
+        out["conf_weight"] = (out["matches0"] >= 0)[:, :, None] | (out["matches1"] >= 0)[:, None, :]
     return out
 
 
@@ -405,16 +403,17 @@ def flow_ground_truth_tracks(batch: dict, hw0_c: tuple[int, int], hw1_c: tuple[i
     return out
 
 
-def fine_ground_truth_tracks(
-    track1: torch.Tensor, center1: torch.Tensor, radius: float = 4.0
+def fine_offsets(
+    target1: torch.Tensor, center1: torch.Tensor, radius: float = 4.0
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Fine offsets ``(track1 - center1) / radius`` of refinements queried at the tracks' image-0 ends.
+    """Fine offsets ``(target1 - center1) / radius`` and where they are supervised.
 
-    Args: track1: ``(K, 2)`` the tracks' pixels in image 1; center1: ``(K, 2)`` the matched cells'
-    centres (``model.refine(..., keypoints0=track0)["center1"]``). Returns ``offset_gt`` ``(K, 2)``
-    and ``valid`` ``(K,)`` (``max |offset_gt| < 1``, as :func:`fine_ground_truth`).
+    Args: target1: ``(K, 2)`` true image-1 pixels of the refined source points (a warp, or a track's
+    image-1 end when the refiner is queried at its image-0 end, ``model.refine(..., keypoints0=)``);
+    center1: ``(K, 2)`` the matched cells' centres. Returns ``offset_gt`` ``(K, 2)`` and ``valid``
+    ``(K,)``: finite and ``max |offset_gt| < 1`` (inside the target window).
     """
-    offset = (track1.float() - center1.detach().float()) / radius
+    offset = (target1.float() - center1.detach().float()) / radius
     return offset, torch.isfinite(offset).all(-1) & (offset.abs().amax(-1) < 1.0)
 
 
