@@ -58,9 +58,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     from affineformer.errors import UserError
-    from affineformer.evaluation.real import RealPose
+    from affineformer.evaluation.benchmarks import validation_benchmarks
     from affineformer.evaluation.runner import EvalConfig, evaluate
-    from affineformer.evaluation.synthetic import SyntheticHomography, SyntheticPose
     from affineformer.inference import calibration
     from affineformer.methods import build_method
     from affineformer.weights import default_weights_path, read_inference_defaults, set_inference_defaults
@@ -68,18 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         path = Path(args.weights) if args.weights else default_weights_path(args.variant)
         thresholds = sorted(float(t) for t in args.thresholds.split(","))
-        photos = Path("~/.cache/affineformer/photos/train-permissive.txt").expanduser()
-        if not photos.is_file():
-            raise UserError(f"{photos} not found: run python scripts/fetch_training_photos.py first")
-        benches = {
-            "real-val": RealPose(split="val"),
-            "rendered-777": SyntheticPose(
-                seed=VALIDATION_SEED, max_pairs=args.pairs, cache_dir=args.cache_dir
-            ),
-            "photo-homography-777": SyntheticHomography(
-                seed=VALIDATION_SEED, data_root=photos, max_pairs=args.pairs
-            ),
-        }
+        benches = validation_benchmarks(args.pairs, args.pairs, cache_dir=args.cache_dir)
         method = build_method(
             "affineformer", variant=args.variant, weights=str(path), threshold=thresholds[0]
         )

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 import numpy as np
 
@@ -30,16 +29,13 @@ def main(argv: list[str] | None = None) -> int:
 
     from affineformer.data.common import read_gray, resize_image, resized_size
     from affineformer.evaluation import metrics
-    from affineformer.evaluation.real import RealPose
+    from affineformer.evaluation.benchmarks import TRAINING_PHOTOS, VALIDATION_SEED, validation_benchmarks
     from affineformer.evaluation.runner import EvalConfig, MethodRecord, evaluate_pair
-    from affineformer.evaluation.synthetic import SyntheticHomography, SyntheticPose
     from affineformer.inference.prewarp import verified_inliers
     from affineformer.methods import build_method
 
     candidates = [int(c) for c in args.candidates.split(",")]
     method = build_method("affineformer", min_verified=0)
-    cache = str(Path("~/.cache/affineformer/validation").expanduser())
-    photos = Path("~/.cache/affineformer/photos/train-permissive.txt").expanduser()
 
     class Recorder:
         """The shipped matcher, recording each pair's fundamental-matrix inliers."""
@@ -54,11 +50,7 @@ def main(argv: list[str] | None = None) -> int:
             self.verified.append(int(verified_inliers(np.asarray(k0, float), np.asarray(k1, float)).sum()))
             return k0, k1, sc
 
-    benches = {
-        "real-val": RealPose(split="val"),
-        "rendered-777": SyntheticPose(seed=777, max_pairs=args.pose_pairs, cache_dir=cache),
-        "photo-homography-777": SyntheticHomography(seed=777, data_root=photos, max_pairs=24),
-    }
+    benches = validation_benchmarks(pose_pairs=args.pose_pairs)
     for name, bench in benches.items():
         rec, m = MethodRecord("affineformer"), Recorder()
         overlap_verified, other = [], []
@@ -86,8 +78,9 @@ def main(argv: list[str] | None = None) -> int:
                 off = np.mean([n for n, _ in other])
                 line += f"; {len(other)} pairs of different scenes: {left:.0f} matches (check off {off:.0f})"
             print(line, flush=True)
+    photos = TRAINING_PHOTOS
     files = [line.strip() for line in photos.read_text().splitlines() if line.strip()]
-    rng = np.random.default_rng(777)
+    rng = np.random.default_rng(VALIDATION_SEED)
     other = []
     for _ in range(24):
         images = []

@@ -21,8 +21,6 @@ import json
 import sys
 from pathlib import Path
 
-VALIDATION_SEED = 777
-
 
 def verdict(
     base: dict, cand: dict, min_gain: float, pose_slack: float, homography_slack: float
@@ -61,9 +59,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     from affineformer.errors import UserError
-    from affineformer.evaluation.real import RealPose
+    from affineformer.evaluation.benchmarks import validation_benchmarks
     from affineformer.evaluation.runner import EvalConfig, evaluate
-    from affineformer.evaluation.synthetic import SyntheticHomography, SyntheticPose
     from affineformer.methods import build_method
     from affineformer.weights import default_weights_path, read_inference_defaults, set_inference_defaults
 
@@ -76,18 +73,7 @@ def main(argv: list[str] | None = None) -> int:
         if read_inference_defaults(candidate) != inference:
             set_inference_defaults(candidate, inference)
             print(f"wrote the baseline's inference defaults into {candidate}")
-        photos = Path("~/.cache/affineformer/photos/train-permissive.txt").expanduser()
-        if not photos.is_file():
-            raise UserError(f"{photos} not found: run python scripts/fetch_training_photos.py first")
-        benches = {
-            "real-val": RealPose(split="val", nonoverlap=False),
-            "rendered-777": SyntheticPose(
-                seed=VALIDATION_SEED, max_pairs=args.pose_pairs, cache_dir=args.cache_dir
-            ),
-            "photo-homography-777": SyntheticHomography(
-                seed=VALIDATION_SEED, data_root=photos, max_pairs=args.homography_pairs
-            ),
-        }
+        benches = validation_benchmarks(args.pose_pairs, args.homography_pairs, False, args.cache_dir)
         methods = []
         for label, path in (("baseline", baseline), ("candidate", candidate)):
             m = build_method("affineformer", weights=str(path))

@@ -268,3 +268,11 @@ def test_validate_weights_rule():
     assert not mod.verdict(base, res(65.0, 57.9, 95.0), 1.0, 2.0, 1.0)[0]  # rendered pose lost > 2
     ok, lines = mod.verdict(base, res(65.0, 60.0, 88.9), 1.0, 2.0, 1.0)
     assert not ok and lines[2].endswith("FAIL") and lines[0].endswith("pass")
+
+
+def test_validation_benchmarks_need_the_training_photos(tmp_path, monkeypatch):
+    from affineformer.evaluation import benchmarks
+
+    monkeypatch.setattr(benchmarks, "TRAINING_PHOTOS", tmp_path / "missing.txt")
+    with pytest.raises(UserError, match="fetch_training_photos"):
+        benchmarks.validation_benchmarks()

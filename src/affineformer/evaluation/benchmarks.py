@@ -14,7 +14,8 @@ The benchmarks themselves live beside this module, imported on use by :func:`bui
   held-out textures, graded difficulty).
 
 ``max_pairs`` keeps that many pairs evenly spread over the list, so a short run still covers every
-scene and difficulty.
+scene and difficulty. :func:`validation_benchmarks` is the set that inference rules and weights are
+chosen on (never a benchmark's test pairs).
 """
 
 from __future__ import annotations
@@ -169,3 +170,34 @@ def build_benchmark(
             f"unknown homography benchmark {name!r}; expected one of {', '.join(HOMOGRAPHY_BENCHMARKS)}"
         )
     raise UserError(f"unknown task {task!r}")
+
+
+#: Scene stream of the validation pairs (the synthetic benchmarks use 150001 / 150002).
+VALIDATION_SEED = 777
+VALIDATION_CACHE = Path("~/.cache/affineformer/validation").expanduser()
+TRAINING_PHOTOS = Path("~/.cache/affineformer/photos/train-permissive.txt").expanduser()
+
+
+def validation_benchmarks(
+    pose_pairs: int = 24,
+    homography_pairs: int = 24,
+    nonoverlap: bool = True,
+    cache_dir: str | Path = VALIDATION_CACHE,
+) -> dict[str, Benchmark]:
+    """The validation pairs: ``"real-val"`` (the real ``val`` scenes, with their pairs of different
+    scenes when ``nonoverlap``), ``"rendered-777"`` (``pose_pairs`` rendered scenes of stream 777,
+    kept in ``cache_dir``) and ``"photo-homography-777"`` (``homography_pairs`` homographies of the
+    permissive training photos, stream 777). UserError when the real scenes or the photos are
+    missing."""
+    from .real import RealPose
+    from .synthetic import SyntheticHomography, SyntheticPose
+
+    if not TRAINING_PHOTOS.is_file():
+        raise UserError(f"{TRAINING_PHOTOS} not found: run python scripts/fetch_training_photos.py first")
+    return {
+        "real-val": RealPose(split="val", nonoverlap=nonoverlap),
+        "rendered-777": SyntheticPose(seed=VALIDATION_SEED, max_pairs=pose_pairs, cache_dir=str(cache_dir)),
+        "photo-homography-777": SyntheticHomography(
+            seed=VALIDATION_SEED, data_root=TRAINING_PHOTOS, max_pairs=homography_pairs
+        ),
+    }
