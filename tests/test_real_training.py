@@ -19,7 +19,7 @@ from affineformer.data.real.dataset import RealTracksDataset, view_transform
 from affineformer.data.real.pseudo_gt import SceneModel
 from affineformer.data.synthetic import render_pair
 from affineformer.errors import UserError
-from affineformer.training.losses import LossConfig, epipolar_loss, focal_loss
+from affineformer.training.losses import LossConfig, epipolar_loss, flow_loss, focal_loss
 from affineformer.training.supervision import (
     COARSE_STRIDE,
     coarse_ground_truth,
@@ -98,6 +98,22 @@ def test_tracks_of_a_translation_give_its_flow():
         v = sparse[f"valid{k}"]
         assert v.sum() >= 12 and not (v & ~dense[f"valid{k}"]).any()
         assert torch.allclose(sparse[f"flow{k}"][v], dense[f"flow{k}"][v], atol=1e-4)
+
+
+def test_track_flow_off_leaves_no_flow_target():
+    H = torch.tensor([[1.0, 0.0, 7.25], [0.0, 1.0, -3.5], [0.0, 0.0, 1.0]])
+    batch = homography_batch(H, 128, 128)
+    ys, xs = torch.meshgrid(torch.arange(0, 128, 3.0), torch.arange(0, 128, 3.0), indexing="ij")
+    x0 = torch.stack([xs.flatten(), ys.flatten()], -1)
+    x1, ok = warp_points(batch, x0, torch.zeros(len(x0), dtype=torch.long))
+    tracks = _as_tracks(batch, x0[ok], x1[ok])
+    on = flow_ground_truth({**tracks, "track_flow": torch.tensor([True])}, (16, 16), (16, 16))
+    off = flow_ground_truth({**tracks, "track_flow": torch.tensor([False])}, (16, 16), (16, 16))
+    assert on["valid0"].sum() >= 12 and torch.equal(on["valid0"], flow_ground_truth(tracks, (16, 16), (16, 16))["valid0"])
+    assert not off["valid0"].any() and not off["valid1"].any()
+    pred = {"flow0": torch.zeros(1, 4, 4, 2, requires_grad=True), "log_sigma0": torch.zeros(1, 4, 4, 2),
+            "flow1": torch.zeros(1, 4, 4, 2), "log_sigma1": torch.zeros(1, 4, 4, 2)}
+    assert flow_loss([pred], off).item() == 0.0 and flow_loss([pred], on).item() > 0.0
 
 
 def test_epipolar_distance_known_answers():

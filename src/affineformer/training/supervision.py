@@ -379,11 +379,15 @@ def flow_ground_truth_tracks(batch: dict, hw0_c: tuple[int, int], hw1_c: tuple[i
     A 1/32 cell centre ``c`` of the source image takes the nearest track ``(x_src, x_dst)`` within
     :data:`FLOW_TRACK_RADIUS` pixels and the flow ``x_dst + (c - x_src)`` (the track's displacement
     carried over), in the other image's 1/8 grid coordinates; cells without such a track are invalid.
+    A sample whose ``track_flow`` is False (``RealTracksDataset(flow=False)``) gets no valid cell, so
+    ``L_flow`` ignores it.
     """
     B = _batch_size(batch)
     device = batch["image0"].device
     ratio = FLOW_STRIDE // COARSE_STRIDE
     valid_t = batch["tracks_valid"].bool()
+    if "track_flow" in batch:
+        valid_t = valid_t & batch["track_flow"].bool().reshape(B, 1).to(valid_t.device)
     out = {}
     for src, hw in ((0, hw0_c), (1, hw1_c)):
         h32, w32 = hw[0] // ratio, hw[1] // ratio

@@ -108,11 +108,13 @@ class RealTracksDataset(Dataset):
             homography dataset. max_tracks: tracks kept per sample (a random subset beyond).
         swap: draw the order of the two images at random. max_reprojection_px: observations with a
             larger reprojection error in the bundle-adjusted model are left out of the tracks.
+        flow: supervise ``L_flow`` from the tracks (``track_flow`` of each item); False leaves the flow
+            head to the sources with dense ground truth.
 
     Items: ``image0``, ``image1`` ``(1, H, W)``, ``mask0``, ``mask1`` ``(H, W)``, ``K0``, ``K1``,
     ``T_0to1``, ``T_1to0`` at network resolution, ``tracks0``, ``tracks1`` ``(max_tracks, 2)`` pixels of
     the shared tracks in each image and ``tracks_valid`` ``(max_tracks,)`` bool, ``scale0``, ``scale1``,
-    ``dataset_name`` ("real"), ``pair_names``. No ``depth*``: supervision dispatches on ``tracks0``.
+    ``track_flow`` (bool), ``dataset_name`` ("real"), ``pair_names``. No ``depth*``: supervision dispatches on ``tracks0``.
     """
 
     def __init__(
@@ -127,6 +129,7 @@ class RealTracksDataset(Dataset):
         max_tracks: int = MAX_TRACKS,
         swap: bool = True,
         max_reprojection_px: float = MAX_REPROJECTION_PX,
+        flow: bool = True,
     ) -> None:
         from .build import DEFAULT_CACHE
 
@@ -165,6 +168,7 @@ class RealTracksDataset(Dataset):
         self.photometric = resolve_photometric(photometric)
         self.max_tracks = int(max_tracks)
         self.swap = swap
+        self.flow = bool(flow)
 
     def __len__(self) -> int:
         return self.length
@@ -223,6 +227,7 @@ class RealTracksDataset(Dataset):
             "tracks0": f32(tracks0),
             "tracks1": f32(tracks1),
             "tracks_valid": torch.from_numpy(valid),
+            "track_flow": torch.tensor(self.flow),
             "scale0": f32(s0),
             "scale1": f32(s1),
             "dataset_name": "real",
