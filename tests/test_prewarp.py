@@ -221,6 +221,39 @@ def test_matcher_prewarp_on_padded_images_and_its_errors(rotated_pair):
         Matcher("light", weights=None, device="cpu", prewarp="perspective")
 
 
+def test_first_pass_at_reduced_resolution(rotated_pair):
+    """``first_pass_scale=0.5``: the gate decides on a half-size first pass. A pair rotated by 30 degrees
+    and zoomed x1.4 is warped (its output is the full-resolution second pass, right to 3 px); a pair
+    that needs no warp returns exactly the full-resolution single pass; the network saw the half-size
+    pair first. (At 40 degrees and x1.6, ``rotated_pair``, the half-size pass finds too few matches
+    that one similarity explains, so that pair is not warped: the cost of a smaller first pass.)"""
+    from affineformer import Matcher
+
+    a = rotated_pair[0]
+    h, w = a.shape
+    c = np.array([[1, 0, (w - 1) / 2], [0, 1, (h - 1) / 2], [0, 0, 1.0]])
+    H = c @ similarity(30.0, 1.4, 0, 0) @ np.linalg.inv(c)
+    b = cv2.warpPerspective(a, H, (w, h), flags=cv2.INTER_LINEAR)
+    m = Matcher("light", device="cpu", max_size=0, prewarp="similarity", precision="fp32",
+                first_pass_scale=0.5)
+    sizes = []
+    m.model.backbone.register_forward_hook(lambda module, args, out: sizes.append(tuple(args[0].shape[-2:])))
+    res = m.match(a, b)
+    err = homography_transfer_error(H, res.keypoints0, res.keypoints1)
+    assert len(err) > 200 and np.mean(err < 3) > 0.8
+    assert sizes[0] == (128, 160) and all(s == (256, 320) or s == (240, 320) for s in sizes[1:])
+    assert len(sizes) == 2  # the small pass, then the warped pair: no full-resolution first pass
+    sizes.clear()
+    same = m.match(a, a.copy())
+    assert len(sizes) == 2 and sizes[1] == (256, 320)  # not warped: the full-resolution single pass
+    single = Matcher("light", device="cpu", max_size=0, prewarp="none", precision="fp32").match(a, a.copy())
+    assert len(single) > 100
+    for k, v in single.arrays().items():
+        np.testing.assert_array_equal(v, same.arrays()[k])
+    with pytest.raises(UserError, match="first_pass_scale must lie in"):
+        Matcher("light", weights=None, device="cpu", first_pass_scale=0.0)
+
+
 def _calibration_script():
     import importlib.util
 
@@ -293,3 +326,26 @@ def test_gate_accepts_the_homography_of_a_planar_pair():
     inliers = prewarp.verified_inliers(k0, k1)
     assert inliers[80:].mean() > 0.95
     assert prewarp.explained_share(T, k0, k1, inliers) > 0.95
+
+
+def test_first_pass_rule():
+    """``scripts/validate_first_pass.py``'s verdict: time saved over all pairs (weighted by their number)
+    and the per-set accuracy bounds of docs/design.md."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "validate_first_pass.py"
+    spec = importlib.util.spec_from_file_location("validate_first_pass", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+
+    def rows(real, rendered, hom, times):
+        sets = (("real-val", "auc@10", real, 75), ("rendered-777", "auc@10", rendered, 48),
+                ("photo-homography-777", "auc@3px", hom, 24))
+        return {b: {k: v, "seconds_per_pair": t, "num_pairs": n} for (b, k, v, n), t in zip(sets, times, strict=True)}
+
+    full = rows(60.0, 50.0, 87.0, (1.0, 1.0, 2.0))
+    assert mod.verdict(full, rows(59.0, 48.0, 86.0, (0.9, 0.9, 1.6)), 0.10)[0]  # bounds met exactly
+    # 20 % faster on the 24 homography pairs, 5 % slower on the 123 others: 0.4 % saved overall
+    ok, lines = mod.verdict(full, rows(60.0, 50.0, 87.0, (1.05, 1.05, 1.6)), 0.10)
+    assert not ok and lines[3].endswith("FAIL") and lines[0].endswith("pass")
+    assert not mod.verdict(full, rows(60.0, 47.9, 87.0, (0.5, 0.5, 1.0)), 0.10)[0]  # rendered lost > 2

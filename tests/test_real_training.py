@@ -109,7 +109,8 @@ def test_track_flow_off_leaves_no_flow_target():
     tracks = _as_tracks(batch, x0[ok], x1[ok])
     on = flow_ground_truth({**tracks, "track_flow": torch.tensor([True])}, (16, 16), (16, 16))
     off = flow_ground_truth({**tracks, "track_flow": torch.tensor([False])}, (16, 16), (16, 16))
-    assert on["valid0"].sum() >= 12 and torch.equal(on["valid0"], flow_ground_truth(tracks, (16, 16), (16, 16))["valid0"])
+    plain = flow_ground_truth(tracks, (16, 16), (16, 16))
+    assert on["valid0"].sum() >= 12 and torch.equal(on["valid0"], plain["valid0"])
     assert not off["valid0"].any() and not off["valid1"].any()
     pred = {"flow0": torch.zeros(1, 4, 4, 2, requires_grad=True), "log_sigma0": torch.zeros(1, 4, 4, 2),
             "flow1": torch.zeros(1, 4, 4, 2), "log_sigma1": torch.zeros(1, 4, 4, 2)}

@@ -161,6 +161,9 @@ class Matcher:
             elsewhere), "fp32", "bf16" or "fp16": autocast of the network's features and matmul-heavy
             layers; geometry (keypoints, logits, sampling positions) stays fp32. The resolved value is
             :attr:`precision`.
+        first_pass_scale: with a prewarp, run the first pass (whose job is the global transform) on
+            the pair downscaled by this factor in (0, 1]; pairs that are not warped then get a
+            full-resolution single pass (docs/design.md "A first pass at reduced resolution").
     """
 
     def __init__(
@@ -174,6 +177,7 @@ class Matcher:
         precision: str = "auto",
         min_confidence: float = 0.0,
         min_verified: int | None = None,
+        first_pass_scale: float = 1.0,
     ) -> None:
         import torch
 
@@ -184,6 +188,8 @@ class Matcher:
             raise UserError(f"max_size must be 0 (no resizing) or at least 8 px, got {max_size}")
         if prewarp is not None and prewarp not in PREWARP_MODES:
             raise UserError(f"prewarp must be one of {', '.join(PREWARP_MODES)}, got {prewarp!r}")
+        if not 0.0 < float(first_pass_scale) <= 1.0:
+            raise UserError(f"first_pass_scale must lie in (0, 1], got {first_pass_scale}")
         if not 0.0 <= float(min_confidence) <= 1.0:
             raise UserError(f"min_confidence must lie in [0, 1], got {min_confidence}")
         # the threshold's range is checked with the other network options (ModelConfig.replace)
@@ -208,6 +214,7 @@ class Matcher:
         self.min_verified = int(min_verified)
         if self.min_verified < 0:
             raise UserError(f"min_verified must be at least 0, got {min_verified}")
+        self.first_pass_scale = float(first_pass_scale)
         self.variant = variant
         self.weights = weights
         self._resize_noticed = False
@@ -317,19 +324,10 @@ class Matcher:
         from ..runtime import autocast
         from .prewarp import rematch
 
-        batch: dict[str, torch.Tensor] = {}
-        for side in (0, 1):
-            images = [pair[side].image for pair in chunk]
-            hp = _round_up(max(im.shape[0] for im in images))
-            wp = _round_up(max(im.shape[1] for im in images))
-            tensor = np.zeros((len(images), 1, hp, wp), np.float32)
-            mask = np.zeros((len(images), hp, wp), bool)
-            for b, im in enumerate(images):
-                tensor[b, 0, : im.shape[0], : im.shape[1]] = im
-                mask[b, : im.shape[0], : im.shape[1]] = True
-            batch[f"image{side}"] = torch.from_numpy(tensor).to(self.device)
-            batch[f"mask{side}"] = torch.from_numpy(mask).to(self.device)
         prewarp = self.prewarp != "none"
+        if prewarp and self.first_pass_scale < 1.0 and not with_intermediates:
+            return [self._match_small_first(im0, im1) for im0, im1 in chunk]
+        batch = _stack([pair[0].image for pair in chunk], [pair[1].image for pair in chunk], self.device)
         results = []
         with torch.inference_mode(), autocast(self.precision, self.device):
             out = self.model(batch, return_intermediates=with_intermediates, return_features=prewarp)
@@ -353,6 +351,44 @@ class Matcher:
                 pair = self._calibrated(self._verified(pair, log.get(kept)))
                 results.append(self._result(pair, im0, im1, out, b, with_intermediates))
         return results
+
+    def _match_small_first(self, im0: LoadedImage, im1: LoadedImage) -> MatchResult:
+        """One pair with the first pass at :attr:`first_pass_scale` (docs/design.md "A first pass at
+        reduced resolution"): the gate decides on the small pass's matches; a warped pair returns the
+        second pass, any other the full-resolution single pass."""
+        import torch
+
+        from ..data.common import resize_image, resized_size
+        from ..runtime import autocast
+        from .prewarp import rematch
+
+        small, scales = [], []
+        for im in (im0.image, im1.image):
+            h, w = im.shape
+            size = resized_size(w, h, max(8, round(max(w, h) * self.first_pass_scale)), 1)
+            small.append(resize_image(im, size))
+            scales.append((w / size[0], h / size[1]))
+        full = _stack([im0.image], [im1.image], self.device)
+        (h0, w0), (h1, w1) = im0.image.shape, im1.image.shape
+        with torch.inference_mode(), autocast(self.precision, self.device):
+            out = self.model(_stack([small[0]], [small[1]], self.device))
+            first = {
+                f"keypoints{k}": torch.from_numpy(
+                    network_to_original(out[f"keypoints{k}"].float().cpu().numpy(), scales[k])
+                ).to(out["confidence"].device)
+                for k in (0, 1)
+            }
+            first["confidence"] = out["confidence"]
+            log: dict = {}
+            pair = rematch(
+                self.model, full["image0"][:, :, :h0, :w0], full["image1"][:, :, :h1, :w1], first,
+                self.prewarp, log=log,
+            )
+            if pair is None:  # not warped: the output is the full-resolution single pass
+                res = self.model(full)
+                pair = {k: res[k] for k in ("keypoints0", "keypoints1", "confidence")}
+            pair = self._calibrated(self._verified(pair, log.get("verified_second")))
+        return self._result(pair, im0, im1, {}, 0, False)
 
     def _verified(self, pair: dict, num_verified: int | None = None) -> dict:
         """``pair``, or no matches when fewer than ``min_verified`` of them pass F-verification.
@@ -420,6 +456,26 @@ def _own_features(out: dict, batch: dict, side: int, b: int, image: LoadedImage)
         return None
     coarse, fine = out[f"features{side}"]
     return coarse[b : b + 1], fine[b : b + 1]
+
+
+def _stack(images0: list[np.ndarray], images1: list[np.ndarray], device) -> dict:
+    """The batch of ``image0`` / ``image1`` ``(B, 1, Hp, Wp)`` and ``mask0`` / ``mask1`` ``(B, Hp, Wp)``:
+    ``(H, W)`` images zero-padded bottom-right to the largest side of their side, rounded up to
+    :data:`PAD_MULTIPLE`, with True on their own pixels."""
+    import torch
+
+    batch = {}
+    for side, images in ((0, images0), (1, images1)):
+        hp = _round_up(max(im.shape[0] for im in images))
+        wp = _round_up(max(im.shape[1] for im in images))
+        tensor = np.zeros((len(images), 1, hp, wp), np.float32)
+        mask = np.zeros((len(images), hp, wp), bool)
+        for b, im in enumerate(images):
+            tensor[b, 0, : im.shape[0], : im.shape[1]] = im
+            mask[b, : im.shape[0], : im.shape[1]] = True
+        batch[f"image{side}"] = torch.from_numpy(tensor).to(device)
+        batch[f"mask{side}"] = torch.from_numpy(mask).to(device)
+    return batch
 
 
 def _round_up(n: int, multiple: int = PAD_MULTIPLE) -> int:

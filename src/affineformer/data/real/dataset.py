@@ -113,8 +113,9 @@ class RealTracksDataset(Dataset):
 
     Items: ``image0``, ``image1`` ``(1, H, W)``, ``mask0``, ``mask1`` ``(H, W)``, ``K0``, ``K1``,
     ``T_0to1``, ``T_1to0`` at network resolution, ``tracks0``, ``tracks1`` ``(max_tracks, 2)`` pixels of
-    the shared tracks in each image and ``tracks_valid`` ``(max_tracks,)`` bool, ``scale0``, ``scale1``,
-    ``track_flow`` (bool), ``dataset_name`` ("real"), ``pair_names``. No ``depth*``: supervision dispatches on ``tracks0``.
+    the shared tracks in each image and ``tracks_valid`` ``(max_tracks,)`` bool, ``scale0``,
+    ``scale1``, ``track_flow`` (bool), ``dataset_name`` ("real"), ``pair_names``. No ``depth*``:
+    supervision dispatches on ``tracks0``.
     """
 
     def __init__(
