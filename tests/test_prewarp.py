@@ -341,7 +341,8 @@ def test_first_pass_rule():
     def rows(real, rendered, hom, times):
         sets = (("real-val", "auc@10", real, 75), ("rendered-777", "auc@10", rendered, 48),
                 ("photo-homography-777", "auc@3px", hom, 24))
-        return {b: {k: v, "seconds_per_pair": t, "num_pairs": n} for (b, k, v, n), t in zip(sets, times, strict=True)}
+        return {b: {k: v, "seconds_per_pair": t, "num_pairs": n}
+                for (b, k, v, n), t in zip(sets, times, strict=True)}
 
     full = rows(60.0, 50.0, 87.0, (1.0, 1.0, 2.0))
     assert mod.verdict(full, rows(59.0, 48.0, 86.0, (0.9, 0.9, 1.6)), 0.10)[0]  # bounds met exactly

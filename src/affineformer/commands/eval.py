@@ -19,11 +19,14 @@ Benchmarks:
                   once: python scripts/build_real_benchmark.py (cache: --data-root)
   synthetic       rendered 3D scenes with exact pose (offline, fixed seed, held-out textures,
                   graded viewpoint change); 300 pairs, --max-pairs defaults to 24
+  synthetic-plaza the same with the held-back scene family "plaza" (buildings around a square,
+                  sky, up to 60 deg of viewpoint change, relighting) that training never renders
   megadepth-1500  --data-root: MegaDepth test images; scene infos in DATA_ROOT/scene_info or --pairs
   scannet-1500    --data-root: folder of scene*/ with test.npz and intrinsics.npz (or --pairs)
 
 Examples:
   affineformer eval pose --benchmark synthetic --methods sift,orb,affineformer --weights none
+  affineformer eval pose --benchmark synthetic-plaza --methods affineformer,sift,disk+lightglue
   affineformer eval pose --benchmark megadepth-1500 --data-root data/megadepth/test \\
       --methods affineformer --variant full --output runs/md1500
   affineformer eval pose --benchmark scannet-1500 --data-root data/scannet/test --estimator poselib
@@ -119,7 +122,7 @@ def register(subparsers) -> None:
         epilog=POSE_EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    _add_common(pose, ("real", "synthetic", "megadepth-1500", "scannet-1500"))
+    _add_common(pose, ("real", "synthetic", "synthetic-plaza", "megadepth-1500", "scannet-1500"))
     pose.add_argument(
         "--split", default="test", choices=("val", "test", "all"), help="real: scenes to use (default: test)"
     )
@@ -161,7 +164,7 @@ def run(args: argparse.Namespace) -> int:
     if args.top_k is not None and args.top_k < 1:
         raise UserError("--top-k must be at least 1")
     max_pairs = args.max_pairs
-    if max_pairs is None and args.benchmark == "synthetic":
+    if max_pairs is None and args.benchmark in ("synthetic", "synthetic-plaza"):
         max_pairs = SYNTHETIC_DEFAULT_MAX_PAIRS
     top_k = args.top_k
     if top_k is None and args.benchmark == "hpatches":

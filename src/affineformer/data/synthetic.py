@@ -403,6 +403,7 @@ def render_pair(
     supersample: int = 2,
     photometric: PhotometricConfig | None = None,
     debug: bool = False,
+    family: str = "room",
 ) -> dict:
     """Render pair ``index`` of the synthetic scene stream ``seed`` -> depth-path sample dict.
 
@@ -415,6 +416,8 @@ def render_pair(
         supersample: rays per pixel per axis for the colour (depth is at the pixel centre).
         photometric: independent photometric augmentation of each view (None: off).
         debug: also return ``scene``, ``surface0/1`` ``(H, W)`` int64 and ``uv0/1`` ``(H, W, 2)``.
+        family: scene family of :mod:`affineformer.data.scene_families` ("room", the original
+            generator, draws exactly what it drew before families existed).
     Returns:
         the sample dict of ``docs/conventions.md`` (``dataset_name`` "synthetic", scale 1).
     """
@@ -423,20 +426,33 @@ def render_pair(
         difficulty = float(rng.uniform(difficulty[0], difficulty[1]))
     if not 0.0 <= difficulty <= 1.0:
         raise UserError(f"difficulty must lie in [0, 1], got {difficulty}")
+    from .scene_families import family as family_preset
+    from .scene_families import sample_family_cameras, sample_family_scene
+
+    try:
+        fam = family_preset(family)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
     textures = textures or TextureSource(split="val")
     keys = textures.draw_keys(rng, 12)
-    scene, used = sample_scene(rng, keys)
-    K0, T0, K1, T1 = sample_cameras(rng, scene, width, height, float(difficulty))
-    scene = _clear_boxes(scene, [-T0[:3, :3].T @ T0[:3, 3], -T1[:3, :3].T @ T1[:3, 3]])
+    if fam.layout == "room":
+        scene, used = sample_scene(rng, keys)
+        K0, T0, K1, T1 = sample_cameras(rng, scene, width, height, float(difficulty))
+        scene = _clear_boxes(scene, [-T0[:3, :3].T @ T0[:3, 3], -T1[:3, :3].T @ T1[:3, 3]])
+        scene1 = scene
+    else:
+        scene, used, scene1 = sample_family_scene(rng, fam, len(keys))
+        K0, T0, K1, T1 = sample_family_cameras(rng, scene, fam, width, height, float(difficulty))
     atlas = TextureAtlas.build([textures.get(keys[k]) for k in used])
     v0 = render_view(scene, atlas, K0, T0, width, height, supersample)
-    v1 = render_view(scene, atlas, K1, T1, width, height, supersample)
+    v1 = render_view(scene1, atlas, K1, T1, width, height, supersample)
     img0, img1 = v0["image"], v1["image"]
     if photometric is not None:
         aug = np.random.default_rng([int(seed), int(index), 1])
         img0, img1 = photometric_augment(img0, aug, photometric), photometric_augment(img1, aug, photometric)
     mask = np.ones((height, width), dtype=bool)
-    names = (f"synthetic/{seed}/{index}/0", f"synthetic/{seed}/{index}/1")
+    stream = f"synthetic/{seed}" if family == "room" else f"synthetic-{family}/{seed}"
+    names = (f"{stream}/{index}/0", f"{stream}/{index}/1")
     sample = depth_sample(
         "synthetic",
         names,
@@ -473,6 +489,9 @@ class SyntheticSceneDataset(Dataset):
             "val" (see :mod:`affineformer.data.textures`).
         supersample: colour rays per pixel per axis.
         photometric: False / True / :class:`PhotometricConfig` / dict of its fields.
+        family: scene family of :mod:`affineformer.data.scene_families`, or a list of families or a
+            ``{family: weight}`` mapping to draw one per item (from its own random stream, so the
+            scenes of a family do not depend on the mix); held-out families are refused.
     """
 
     def __init__(
@@ -486,8 +505,26 @@ class SyntheticSceneDataset(Dataset):
         holdout: float = 0.2,
         supersample: int = 2,
         photometric: bool | PhotometricConfig | dict = False,
+        family: str | list[str] | dict[str, float] = "room",
     ) -> None:
+        from .scene_families import FAMILIES
+
         self.length, self.seed = int(length), int(seed)
+        if isinstance(family, str):
+            mix = {family: 1.0}
+        elif isinstance(family, dict):
+            mix = {str(k): float(v) for k, v in family.items()}
+        else:
+            mix = dict.fromkeys(family, 1.0)
+        for name, weight in mix.items():
+            if name not in FAMILIES:
+                raise UserError(f"unknown scene family {name!r}; choose one of {', '.join(FAMILIES)}")
+            if FAMILIES[name].held_out:
+                raise UserError(f"scene family {name!r} is held out: training never renders it")
+            if weight <= 0:
+                raise UserError(f"scene family {name!r} needs a positive weight, got {weight}")
+        self.families = list(mix)
+        self.family_p = np.array(list(mix.values())) / sum(mix.values())
         self.size = (int(size[0]), int(size[1]))
         self.difficulty = difficulty if isinstance(difficulty, int | float) else tuple(difficulty)
         self.textures = TextureSource(texture_dir, texture_split, holdout)
@@ -496,6 +533,13 @@ class SyntheticSceneDataset(Dataset):
 
     def __len__(self) -> int:
         return self.length
+
+    def family_of(self, index: int) -> str:
+        """The scene family of item ``index``."""
+        if len(self.families) == 1:
+            return self.families[0]
+        return self.families[int(np.random.default_rng([self.seed, int(index), 7]).choice(len(self.families),
+                                                                                        p=self.family_p))]
 
     def __getitem__(self, index: int) -> dict:
         return render_pair(
@@ -507,4 +551,5 @@ class SyntheticSceneDataset(Dataset):
             self.textures,
             self.supersample,
             self.photometric,
+            family=self.family_of(index),
         )

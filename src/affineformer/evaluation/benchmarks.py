@@ -28,7 +28,7 @@ import numpy as np
 
 from ..errors import UserError
 
-POSE_BENCHMARKS = ("real", "megadepth-1500", "scannet-1500", "synthetic")
+POSE_BENCHMARKS = ("real", "megadepth-1500", "scannet-1500", "synthetic", "synthetic-plaza")
 HOMOGRAPHY_BENCHMARKS = ("hpatches", "synthetic")
 
 
@@ -155,6 +155,12 @@ def build_benchmark(
             return ScanNet1500(data_root, pairs=pairs, max_pairs=max_pairs)
         if name == "synthetic":
             return SyntheticPose(max_pairs=max_pairs, cache_dir=cache_dir)
+        if name == "synthetic-plaza":
+            from .synthetic import PLAZA_POSE_SEED
+
+            return SyntheticPose(
+                seed=PLAZA_POSE_SEED, max_pairs=max_pairs, cache_dir=cache_dir, family="plaza"
+            )
         raise UserError(f"unknown pose benchmark {name!r}; expected one of {', '.join(POSE_BENCHMARKS)}")
     if task == "homography":
         from .readers import HPatches

@@ -3,6 +3,9 @@
 - ``synthetic`` (pose): :func:`affineformer.data.synthetic.render_pair` scenes with exact K and
   pose, fixed seed, textures of the held-out ("val") split, viewpoint change graded from easy to
   hard over the pair list.
+- ``synthetic-plaza`` (pose): the same with the held-back scene family ``plaza``
+  (:mod:`affineformer.data.scene_families`: buildings around an open square, sky at infinity,
+  viewpoint changes up to 60 degrees, relighting, camera roll), which training never renders.
 - ``synthetic`` (homography): collages of held-out procedural textures (or the photos of
   ``data_root`` when given) warped by graded random homographies, with photometric changes.
 """
@@ -19,6 +22,7 @@ from .benchmarks import Benchmark, HomographyPair, PosePair, _gray
 #: Seeds of the synthetic benchmarks; training streams use other seeds and, above all, other textures.
 SYNTHETIC_POSE_SEED = 150_001
 SYNTHETIC_HOMOGRAPHY_SEED = 150_002
+PLAZA_POSE_SEED = 150_003
 SYNTHETIC_POSE_PAIRS = 300
 SYNTHETIC_HOMOGRAPHY_PAIRS = 300
 SYNTHETIC_SIZE = (512, 384)  # (W, H), multiples of 32
@@ -62,6 +66,8 @@ class SyntheticPose(Benchmark):
         size: ``(W, H)``; supersample: rays per pixel per axis.
         cache_dir: optional folder where rendered pairs are stored (``.npz``, written atomically)
             and reused by later runs.
+        family: scene family (:mod:`affineformer.data.scene_families`); "plaza" is the held-back
+            one of the ``synthetic-plaza`` benchmark.
     """
 
     name, task = "synthetic", "pose"
@@ -74,9 +80,18 @@ class SyntheticPose(Benchmark):
         supersample: int = 2,
         max_pairs: int | None = None,
         cache_dir: str | Path | None = None,
+        family: str = "room",
     ) -> None:
+        from ..data.scene_families import family as family_preset
         from ..data.textures import TextureSource
 
+        try:
+            family_preset(family)
+        except ValueError as exc:
+            raise UserError(str(exc)) from None
+        self.family = family
+        if family != "room":
+            self.name = f"synthetic-{family}"
         self.seed, self.size, self.supersample = int(seed), (int(size[0]), int(size[1])), int(supersample)
         self.difficulty = synthetic_difficulties(num_pairs)
         self.textures = TextureSource(split="val")
@@ -93,12 +108,17 @@ class SyntheticPose(Benchmark):
             import hashlib
             import inspect
 
-            from ..data import synthetic, textures
+            from ..data import scene_families, synthetic, textures
 
             src = inspect.getsource(synthetic) + inspect.getsource(textures)
+            if self.family != "room":  # the room stream's files keep their names
+                src += inspect.getsource(scene_families)
             self._renderer_hash = hashlib.sha1(src.encode("utf-8")).hexdigest()[:10]
         w, h = self.size
-        name = f"synthetic_pose_{self._renderer_hash}_s{self.seed}_{w}x{h}_ss{self.supersample}_{i:04d}.npz"
+        fam = "" if self.family == "room" else f"_{self.family}"
+        name = (
+            f"synthetic_pose{fam}_{self._renderer_hash}_s{self.seed}_{w}x{h}_ss{self.supersample}_{i:04d}.npz"
+        )
         return self.cache_dir / name
 
     def load(self, key: int) -> PosePair:
@@ -117,6 +137,7 @@ class SyntheticPose(Benchmark):
                 difficulty=float(self.difficulty[key]),
                 textures=self.textures,
                 supersample=self.supersample,
+                family=self.family,
             )
             parts = {
                 "image0": _gray(s["image0"]),
@@ -130,7 +151,7 @@ class SyntheticPose(Benchmark):
 
                 atomic_save_npz(path, **parts)
         return PosePair(
-            name=f"synthetic/{self.seed}/{key}",
+            name=f"{self.name}/{self.seed}/{key}",
             image0=parts["image0"].astype(np.float32),
             image1=parts["image1"].astype(np.float32),
             K0=parts["K0"],
