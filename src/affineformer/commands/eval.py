@@ -106,6 +106,71 @@ def _add_common(p: argparse.ArgumentParser, benchmarks: tuple[str, ...]) -> None
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
+SFM_FAMILIES_DEFAULT = ("room", "clutter", "street", "plaza")
+SFM_EPILOG = """\
+Sequences: one per scene family (affineformer.data.scene_families; plaza is the held-back family,
+the textures are the held-out half), rendered once into --cache-dir. Each method reconstructs each
+sequence with the same pairs (--pairs) and one shared SIMPLE_RADIAL camera: affineformer runs
+`affineformer reconstruct --camera-mode single` with its defaults, colmap-sift pycolmap's SIFT
+extraction, matching of the same pairs and incremental mapping. A pair with an unregistered image
+counts as failed (error inf).
+
+Example:
+  affineformer eval sfm --frames 40 --pairs sequential:5 --output runs/sfm
+"""
+
+
+def run_sfm(args: argparse.Namespace) -> int:
+    import json
+    import tempfile
+    from pathlib import Path
+
+    from ..errors import UserError
+    from ..evaluation.sfm import SFM_METHODS, evaluate_sfm, render_sequence
+
+    methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
+    unknown = [m for m in methods if m not in SFM_METHODS]
+    if not methods or unknown:
+        raise UserError(f"--methods: choose from {', '.join(SFM_METHODS)}")
+    try:
+        w, h = (int(v) for v in args.size.lower().split("x"))
+    except ValueError:
+        raise UserError(f"--size must be WxH, got {args.size!r}") from None
+    if w < 64 or h < 64:
+        raise UserError(f"--size must be at least 64x64, got {args.size}")
+    from ..evaluation.sfm import sequential_overlap
+
+    sequential_overlap(args.pairs)
+    families = [f.strip() for f in args.families.split(",") if f.strip()]
+    sequences = [render_sequence(f, args.cache_dir, n_frames=args.frames, size=(w, h)) for f in families]
+    work = args.work_dir or (str(Path(args.output) / "work") if args.output else tempfile.mkdtemp())
+    results = evaluate_sfm(sequences, methods, work, args.pairs)
+    keys = ("auc@5", "auc@10", "auc@20", "median_rot", "median_trans", "registered", "points",
+            "reprojection_error", "seconds")
+    header = f"{'sequence':10s} {'method':13s} " + " ".join(f"{k[:10]:>10s}" for k in keys)
+    print(f"sfm ({args.benchmark}), {len(sequences)} sequences of {args.frames} frames at {w}x{h}, "
+          f"pairs {args.pairs}")
+    print(header + "\n" + "-" * len(header))
+    for seq in [*(s.name for s in sequences), "overall"]:
+        for m in methods:
+            r = results["methods"][m]["overall" if seq == "overall" else "sequences"]
+            row = r if seq == "overall" else r[seq]
+            cells = []
+            for k in keys:
+                v = row.get(k, float("nan"))
+                if k == "registered":
+                    cells.append(f"{row['registered']}/{row['images']}")
+                else:
+                    cells.append(f"{v:.2f}" if k in ("reprojection_error",) else f"{v:.1f}")
+            print(f"{seq:10s} {m:13s} " + " ".join(f"{c:>10s}" for c in cells))
+    if args.output:
+        out = Path(args.output)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "results.json").write_text(json.dumps(results, indent=1, default=float))
+        print(f"wrote {out / 'results.json'}")
+    return 0
+
+
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "eval",
@@ -137,6 +202,27 @@ def register(subparsers) -> None:
     )
     _add_common(hom, ("synthetic", "hpatches"))
     hom.set_defaults(func=run, task="homography", cache_dir=None, split="test")
+    sfm = sub.add_parser(
+        "sfm",
+        help="structure from motion on rendered sequences: affineformer reconstruct vs COLMAP SIFT",
+        description="SfM evaluation: rendered sequences with exact poses, reconstructed by each method "
+        "with the same pairs scheme and one shared camera; pairwise relative-pose AUC over all image pairs.",
+        epilog=SFM_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sfm.add_argument("--benchmark", default="synthetic", choices=("synthetic",))
+    sfm.add_argument("--methods", default="affineformer,colmap-sift",
+                     help="comma-separated: affineformer, colmap-sift (default: both)")
+    sfm.add_argument("--families", default=",".join(SFM_FAMILIES_DEFAULT),
+                     help="scene families, one sequence each (default: room,clutter,street,plaza)")
+    sfm.add_argument("--frames", type=int, default=40, help="frames per sequence (default 40)")
+    sfm.add_argument("--size", default="640x480", help="WxH of the frames (default 640x480)")
+    sfm.add_argument("--pairs", default="sequential:5", help="exhaustive, sequential or sequential:N")
+    sfm.add_argument("--cache-dir", default="~/.cache/affineformer/sfm", help="rendered sequences")
+    sfm.add_argument("--work-dir", default=None, help="reconstructions (default: OUTPUT/work or a temp dir)")
+    sfm.add_argument("--output", default=None, help="folder for results.json")
+    sfm.add_argument("--quiet", action="store_true")
+    sfm.set_defaults(func=run_sfm)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -235,7 +235,7 @@ def _first_camera(rng: np.random.Generator, scene: Scene, layout: str) -> tuple[
     """Camera 0's centre and a target on a surface it sees (a ray from it, cast into the scene)."""
     g = scene.ground
     for _ in range(MAX_TRIES):
-        if layout == "clutter":
+        if layout in ("room", "clutter"):
             c0 = np.array([rng.uniform(-1.0, 1.0), g - rng.uniform(1.0, 1.8), rng.uniform(0.0, 1.0)])
             yaw, pitch = rng.uniform(-0.5, 0.5), rng.uniform(0.05, 0.35)
         elif layout == "street":

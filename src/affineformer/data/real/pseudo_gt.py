@@ -93,7 +93,7 @@ class SceneModel:
         return np.unique(self.obs_point[self.obs_image == i])
 
 
-def reconstruct(
+def sift_reconstruction(
     image_dir: str | Path,
     work_dir: str | Path,
     image_names: Sequence[str] | None = None,
@@ -103,22 +103,14 @@ def reconstruct(
     num_threads: int = -1,
     seed: int = 0,
     K: np.ndarray | None = None,
-) -> tuple[SceneModel, Path]:
-    """Reconstruct the images of ``image_dir`` and undistort them.
-
-    Args:
-        image_dir: folder of the images. image_names: the subset to use (default: all files).
-        work_dir: scratch and output folder (``database.db``, ``sparse/``, ``undistorted/``); it is
-            emptied first.
-        single_camera: one shared camera (one video, one photo camera) or one per image.
-        matching: "exhaustive" or "sequential" (consecutive frames plus loop closure by overlap).
-        seed: COLMAP's random seed (the mapping is deterministic for a seed on one thread count).
-        K: ``(3, 3)`` known pinhole intrinsics shared by all images (docs/conventions.md pixels): kept
-            fixed instead of estimated (a calibrated camera); None estimates a SIMPLE_RADIAL camera.
-    Returns:
-        The largest model as a :class:`SceneModel` of the undistorted images, and the folder of those
-        images (``work_dir/undistorted/images``).
-    """
+    overlap: int = 12,
+    quadratic_overlap: bool = True,
+) -> Path:
+    """COLMAP's own SIFT pipeline on the images of ``image_dir``: extraction, matching, incremental
+    mapping with bundle adjustment. Returns the folder of the model with the most registered images
+    (``work_dir/sparse/N``); arguments as for :func:`reconstruct`; ``overlap`` is the window of
+    sequential matching (each image with the next ``overlap`` images) and ``quadratic_overlap``
+    COLMAP's extension of it to the images ``2^k`` further on."""
     from ...sfm.database import import_pycolmap
 
     pycolmap = import_pycolmap()
@@ -157,7 +149,8 @@ def reconstruct(
         pycolmap.match_exhaustive(db, matching_options=matching_options, device=pycolmap.Device.cpu)
     elif matching == "sequential":
         pairing = pycolmap.SequentialPairingOptions()
-        pairing.overlap = 12
+        pairing.overlap = int(overlap)
+        pairing.quadratic_overlap = bool(quadratic_overlap)
         pycolmap.match_sequential(
             db, matching_options=matching_options, pairing_options=pairing, device=pycolmap.Device.cpu
         )
@@ -174,9 +167,47 @@ def reconstruct(
     if not models:
         raise UserError(f"{image_dir}: COLMAP registered no model")
     best = max(models, key=lambda k: models[k].num_reg_images())
-    sparse = work / "sparse" / str(best)
-    out = work / "undistorted"
-    pycolmap.undistort_images(out, sparse, image_dir)
+    return work / "sparse" / str(best)
+
+
+def reconstruct(
+    image_dir: str | Path,
+    work_dir: str | Path,
+    image_names: Sequence[str] | None = None,
+    single_camera: bool = True,
+    matching: str = "exhaustive",
+    max_features: int = 8192,
+    num_threads: int = -1,
+    seed: int = 0,
+    K: np.ndarray | None = None,
+) -> tuple[SceneModel, Path]:
+    """Reconstruct the images of ``image_dir`` and undistort them.
+
+    Args:
+        image_dir: folder of the images. image_names: the subset to use (default: all files).
+        work_dir: scratch and output folder (``database.db``, ``sparse/``, ``undistorted/``); it is
+            emptied first.
+        single_camera: one shared camera (one video, one photo camera) or one per image.
+        matching: "exhaustive" or "sequential" (consecutive frames plus loop closure by overlap).
+        seed: COLMAP's random seed (the mapping is deterministic for a seed on one thread count).
+        K: ``(3, 3)`` known pinhole intrinsics shared by all images (docs/conventions.md pixels): kept
+            fixed instead of estimated (a calibrated camera); None estimates a SIMPLE_RADIAL camera.
+    Returns:
+        The largest model as a :class:`SceneModel` of the undistorted images, and the folder of those
+        images (``work_dir/undistorted/images``).
+    """
+    from ...sfm.database import import_pycolmap
+
+    pycolmap = import_pycolmap()
+    if image_names:
+        names = sorted(image_names)
+    else:
+        names = sorted(p.name for p in Path(image_dir).iterdir() if p.is_file())
+    sparse = sift_reconstruction(
+        image_dir, work_dir, names, single_camera, matching, max_features, num_threads, seed, K
+    )
+    out = Path(work_dir) / "undistorted"
+    pycolmap.undistort_images(out, sparse, Path(image_dir))
     rec = pycolmap.Reconstruction(str(out / "sparse"))
     model = scene_model(rec, num_input_images=len(names))
     return model, out / "images"

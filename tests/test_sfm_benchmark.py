@@ -1,0 +1,104 @@
+"""The sfm benchmark (affineformer.evaluation.sfm): its ground truth agrees with what was rendered,
+its pairwise metric has known answers, and COLMAP's SIFT pipeline reconstructs a rendered sequence."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from affineformer.cli import main
+from affineformer.data.synthetic import cast_pixels, render_view
+from affineformer.evaluation import sfm
+
+
+def test_ground_truth_reprojects_the_rendered_points(tmp_path):
+    """Points of the scene seen by frame 0 and by a later frame (exact ray casts), projected with the
+    poses of gt.json, triangulate back onto themselves (< 1e-3 m) and reproject within 0.1 px; the
+    saved frames are the renderings of those poses."""
+    seq = sfm.render_sequence("street", tmp_path, n_frames=5, size=(96, 72))
+    scene, atlas, K, T = sfm.sequence_setup("street", sfm.SFM_SEED, 5, (96, 72))
+    np.testing.assert_allclose(seq.K, K, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(seq.T_cw, T, rtol=0, atol=1e-12)
+    img = cv2.imread(str(seq.frames / seq.names[3]), cv2.IMREAD_GRAYSCALE)
+    again = render_view(scene, atlas, K, T[3], 96, 72)["image"]
+    assert np.abs(img.astype(np.float64) - np.rint(again * 255)).max() <= 1
+    ys, xs = np.mgrid[0:72:3, 0:96:3]
+    px = np.stack([xs.ravel(), ys.ravel()], 1).astype(np.float64)
+    hit = cast_pixels(scene, seq.K, seq.T_cw[0], px)
+    ok = hit["depth"] > 0
+    Xc = np.linalg.inv(seq.K) @ np.c_[px[ok], np.ones(ok.sum())].T * hit["depth"][ok]
+    R0, t0 = seq.T_cw[0][:3, :3], seq.T_cw[0][:3, 3:]
+    X = (R0.T @ (Xc - t0)).T
+    Xh = np.c_[X, np.ones(len(X))].T
+    for k in (2, 4):
+        P0, Pk = seq.K @ seq.T_cw[0][:3], seq.K @ seq.T_cw[k][:3]
+        uk = (Pk @ Xh)[:2] / (Pk @ Xh)[2]
+        zk = (seq.T_cw[k][:3] @ Xh)[2]
+        inside = (zk > 0) & (uk[0] > 0) & (uk[0] < 95) & (uk[1] > 0) & (uk[1] < 71)
+        back = cast_pixels(scene, seq.K, seq.T_cw[k], uk[:, inside].T)
+        seen = np.abs(back["depth"] - zk[inside]) < 1e-4 * zk[inside]
+        assert seen.sum() > 50
+        u0 = px[ok][inside][seen].T
+        tri = cv2.triangulatePoints(P0, Pk, u0, uk[:, inside][:, seen])
+        tri = (tri[:3] / tri[3]).T
+        assert np.abs(tri - X[inside][seen]).max() < 1e-3 * np.abs(X).max()
+        re = (Pk @ np.c_[tri, np.ones(len(tri))].T)
+        assert np.abs(re[:2] / re[2] - uk[:, inside][:, seen]).max() < 0.1
+
+
+def _similar_world(T_cw: np.ndarray, s: float, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """The same cameras in the world ``X' = s R X + t``."""
+    out = []
+    for T in T_cw:
+        Rc, C = T[:3, :3], -T[:3, :3].T @ T[:3, 3]
+        Rn, Cn = Rc @ R.T, s * R @ C + t
+        M = np.eye(4)
+        M[:3, :3], M[:3, 3] = Rn, -Rn @ Cn
+        out.append(M)
+    return np.stack(out)
+
+
+def test_pairwise_errors_known_answers():
+    """Zero error (AUC 100) for the true poses and for the same cameras in another gauge (scale,
+    rotation, origin); a missing image fails its pairs; a rotated camera shows its rotation."""
+    _, _, _, T = sfm.sequence_setup("room", sfm.SFM_SEED, 6, (64, 48))
+    names = [f"{k:03d}.png" for k in range(6)]
+    gt = dict(zip(names, T, strict=True))
+    a = np.radians(30.0)
+    R = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    moved = dict(zip(names, _similar_world(T, 2.5, R, np.array([3.0, -1.0, 7.0])), strict=True))
+    for est in (gt, moved):
+        rows = sfm.pairwise_errors(gt, est)
+        assert len(rows) == 15 and max(r["error"] for r in rows) < 1e-4
+        assert sfm.summarize(rows, 6, 6)["auc@5"] == pytest.approx(100.0, abs=0.01)
+    del moved[names[2]]
+    summary = sfm.summarize(sfm.pairwise_errors(gt, moved), 5, 6)
+    assert summary["failed_pairs"] == 5 and summary["auc@20"] == pytest.approx(100.0 * 10 / 15, abs=0.01)
+    turned = dict(gt)
+    b = np.radians(2.0)
+    Rz = np.array([[np.cos(b), -np.sin(b), 0], [np.sin(b), np.cos(b), 0], [0, 0, 1]])
+    turned[names[5]] = np.block([[Rz, np.zeros((3, 1))], [np.zeros((1, 3)), np.ones((1, 1))]]) @ gt[names[5]]
+    rows = [r for r in sfm.pairwise_errors(gt, turned) if names[5] in r["pair"]]
+    assert all(r["rot"] == pytest.approx(2.0, abs=1e-6) for r in rows)
+
+
+def test_colmap_sift_reconstructs_a_rendered_sequence(tmp_path):
+    """COLMAP's own SIFT pipeline (the baseline of the benchmark) on 12 rendered clutter frames, one
+    thread: every frame registers and the poses are right to a few degrees."""
+    seq = sfm.render_sequence("clutter", tmp_path / "cache", n_frames=12, size=(320, 240))
+    poses, stats = sfm.run_colmap_sift(seq, tmp_path / "work", "sequential:5", num_threads=1)
+    summary = sfm.summarize(sfm.pairwise_errors(seq.poses(), poses), len(poses), 12)
+    assert summary["registered"] == 12 and stats["points"] > 200
+    assert summary["median_rot"] < 2.0 and summary["auc@20"] > 50.0
+
+
+def test_eval_sfm_errors_are_one_line(tmp_path, capsys):
+    assert main(["eval", "sfm", "--size", "64by48", "--cache-dir", str(tmp_path)]) == 2
+    assert main(["eval", "sfm", "--methods", "sift", "--cache-dir", str(tmp_path)]) == 2
+    assert main(["eval", "sfm", "--families", "forest", "--frames", "3", "--cache-dir", str(tmp_path)]) == 2
+    assert main(["eval", "sfm", "--pairs", "sequential:x", "--methods", "colmap-sift", "--frames", "3",
+                 "--size", "64x64", "--families", "room", "--cache-dir", str(tmp_path),
+                 "--work-dir", str(tmp_path / "w")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 4 and all(line.startswith("error: ") for line in err)
