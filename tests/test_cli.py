@@ -190,9 +190,22 @@ def test_reconstruct_shards_resume_and_database(tmp_path, capsys):
         "v0.png v2.png",
         "v1.png v2.png",
     ]
-    # a full run now finds every pair cached and matches nothing
-    assert main(common) in (0, 1)
+    # a full run now finds every pair cached and matches nothing; its hloc export holds the matches
+    # the database holds
+    assert main([*common, "--export-hloc", str(tmp_path / "hloc")]) in (0, 1)
     assert "matched 0 pair(s), 3 already cached" in capsys.readouterr().out
+    from affineformer.sfm.hloc_io import read_hloc
+
+    pairs = [("v0.png", "v1.png"), ("v0.png", "v2.png"), ("v1.png", "v2.png")]
+    hloc = read_hloc(tmp_path / "hloc" / "features.h5", tmp_path / "hloc" / "matches.h5", pairs)
+    db = pycolmap.Database.open(str(out / "database.db"))
+    try:
+        ids = {i.name: i.image_id for i in db.read_all_images()}
+        for a, b in pairs:
+            assert len(db.read_matches(ids[a], ids[b])) == len(hloc.matches[(a, b)]) > 0
+            assert db.num_keypoints_for_image(ids[a]) == len(hloc.keypoints[a])
+    finally:
+        db.close()
 
 
 def test_prewarp_option(tmp_path, images, capsys):

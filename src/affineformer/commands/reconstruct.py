@@ -61,6 +61,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--min-matches", type=int, default=15, help="pairs with fewer matches are ignored (default 15)"
     )
     add_matcher_arguments(p)
+    p.add_argument(
+        "--export-hloc", metavar="DIR", default=None,
+        help="also write the merged keypoints and matches as hloc's features.h5 / matches.h5 into DIR",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar and no COLMAP log")
     p.set_defaults(func=run)
 
@@ -88,6 +92,8 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"output is a file, expected a folder: {output}")
     if not output.parent.is_dir():
         raise UserError(f"parent of the output folder does not exist: {output.parent}")
+    if args.export_hloc is not None and not Path(args.export_hloc).parent.is_dir():
+        raise UserError(f"parent of the hloc export folder does not exist: {Path(args.export_hloc).parent}")
     output.mkdir(exist_ok=True)
     settings = matcher_settings(args)
     cache = output / "matches"
@@ -115,6 +121,12 @@ def run(args: argparse.Namespace) -> int:
             quantum=args.quantum,
             min_matches=args.min_matches,
         )
+    if args.export_hloc is not None:
+        from ..sfm.hloc_io import write_hloc
+
+        Path(args.export_hloc).mkdir(exist_ok=True)
+        for path in write_hloc(merged, args.export_hloc):
+            print(f"wrote {path}")
     n_kp = sum(len(k) for k in merged.keypoints.values())
     print(
         f"{len(merged.keypoints)} images, {n_kp} merged keypoints, {len(merged.matches)} matched pairs, "
