@@ -268,6 +268,28 @@ def test_match_batch_equals_single_matches(matcher, pair):
         )
 
 
+def test_feature_cache_runs_each_images_backbone_once(pair):
+    """Three pairs over three images: with the cache each image goes through the backbone once (3
+    image passes instead of 6) and every pair's matches are those of the uncached matcher (fp32)."""
+    a, b = pair
+    c = cv2.warpAffine(a, np.float32([[1, 0, 3.0], [0, 1, -2.0]]), (128, 96))
+    plain = Matcher("light", weights=None, device="cpu", threshold=0.0, precision="fp32")
+    cached = Matcher("light", weights=None, device="cpu", threshold=0.0, precision="fp32", feature_cache=4)
+    passes = []
+    cached.model.backbone.register_forward_hook(lambda module, args, out: passes.append(args[0].shape[0]))
+    arrays = {"a": a, "b": b, "c": c}
+    images = {k: cached.load(v, k) for k, v in arrays.items()}
+    for x, y in (("a", "b"), ("a", "c"), ("b", "c")):
+        got = cached.match(images[x], images[y])
+        want = plain.match(plain.load(arrays[x], x), plain.load(arrays[y], y))
+        assert len(got) == len(want) > 0
+        np.testing.assert_array_equal(got.keypoints0, want.keypoints0)
+        np.testing.assert_array_equal(got.keypoints1, want.keypoints1)
+    assert sum(passes) == 3
+    with pytest.raises(UserError, match="feature_cache"):
+        Matcher(weights=None, feature_cache=-1)
+
+
 def test_bad_matcher_options():
     with pytest.raises(UserError, match="threshold"):
         Matcher(weights=None, threshold=1.5)

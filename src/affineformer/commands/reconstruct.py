@@ -197,6 +197,7 @@ class PairMatcher:
             from .match import build_matcher
 
             self.matcher = build_matcher(self.args)
+            self.matcher.feature_cache = self.keep  # an image's backbone runs once for its pairs
         result = self.matcher.match(self._image(name0), self._image(name1))
         return result.keypoints0, result.keypoints1, result.confidence
 

@@ -161,6 +161,9 @@ class Matcher:
             elsewhere), "fp32", "bf16" or "fp16": autocast of the network's features and matmul-heavy
             layers; geometry (keypoints, logits, sampling positions) stays fp32. The resolved value is
             :attr:`precision`.
+        feature_cache: keep the backbone outputs of this many most recently matched images (0: off)
+            and reuse them when the same :class:`LoadedImage` object comes again in a later pair, so an
+            image matched with several others (``reconstruct``) runs the backbone once.
         first_pass_scale: with a prewarp, run the first pass (whose job is the global transform) on
             the pair downscaled by this factor in (0, 1]; pairs that are not warped then get a
             full-resolution single pass (docs/design.md "A first pass at reduced resolution").
@@ -178,6 +181,7 @@ class Matcher:
         min_confidence: float = 0.0,
         min_verified: int | None = None,
         first_pass_scale: float = 1.0,
+        feature_cache: int = 0,
     ) -> None:
         import torch
 
@@ -215,6 +219,11 @@ class Matcher:
         if self.min_verified < 0:
             raise UserError(f"min_verified must be at least 0, got {min_verified}")
         self.first_pass_scale = float(first_pass_scale)
+        if int(feature_cache) < 0:
+            raise UserError(f"feature_cache must be at least 0, got {feature_cache}")
+        self.feature_cache = int(feature_cache)
+        #: id(LoadedImage) -> (the image, its backbone output); the image is held so its id stays unique
+        self._features: dict[int, tuple[LoadedImage, tuple]] = {}
         self.variant = variant
         self.weights = weights
         self._resize_noticed = False
@@ -328,9 +337,20 @@ class Matcher:
         if prewarp and self.first_pass_scale < 1.0 and not with_intermediates:
             return [self._match_small_first(im0, im1) for im0, im1 in chunk]
         batch = _stack([pair[0].image for pair in chunk], [pair[1].image for pair in chunk], self.device)
+        cached = self.feature_cache > 0 and len(chunk) == 1  # a batch of one: its features are its own
+        if cached:
+            for side in (0, 1):
+                hit = self._features.get(id(chunk[0][side]))
+                if hit is not None and hit[0] is chunk[0][side]:
+                    batch[f"features{side}"] = hit[1]
         results = []
         with torch.inference_mode(), autocast(self.precision, self.device):
-            out = self.model(batch, return_intermediates=with_intermediates, return_features=prewarp)
+            out = self.model(
+                batch, return_intermediates=with_intermediates, return_features=prewarp or cached
+            )
+            if cached:
+                for side in (0, 1):
+                    self._remember(chunk[0][side], _own_features(out, batch, side, 0, chunk[0][side]))
             for b, (im0, im1) in enumerate(chunk):
                 sel = out["batch_indexes"] == b
                 pair = {k: out[k][sel] for k in ("keypoints0", "keypoints1", "confidence")}
@@ -351,6 +371,15 @@ class Matcher:
                 pair = self._calibrated(self._verified(pair, log.get(kept)))
                 results.append(self._result(pair, im0, im1, out, b, with_intermediates))
         return results
+
+    def _remember(self, image: LoadedImage, features: tuple | None) -> None:
+        """Keep ``image``'s backbone output, dropping the least recently stored beyond the cache size."""
+        if features is None:
+            return
+        self._features.pop(id(image), None)
+        self._features[id(image)] = (image, features)
+        while len(self._features) > self.feature_cache:
+            self._features.pop(next(iter(self._features)))
 
     def _match_small_first(self, im0: LoadedImage, im1: LoadedImage) -> MatchResult:
         """One pair with the first pass at :attr:`first_pass_scale` (docs/design.md "A first pass at
