@@ -212,7 +212,8 @@ def register(subparsers) -> None:
     )
     sfm.add_argument("--benchmark", default="synthetic", choices=("synthetic",))
     sfm.add_argument("--methods", default="affineformer,colmap-sift",
-                     help="comma-separated: affineformer, colmap-sift (default: both)")
+                     help="comma-separated: affineformer, affineformer-refined (with --refine-tracks 1), "
+                     "colmap-sift (default: affineformer,colmap-sift)")
     sfm.add_argument("--families", default=",".join(SFM_FAMILIES_DEFAULT),
                      help="scene families, one sequence each (default: room,clutter,street,plaza)")
     sfm.add_argument("--frames", type=int, default=40, help="frames per sequence (default 40)")

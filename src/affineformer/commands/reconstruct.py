@@ -62,6 +62,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     add_matcher_arguments(p)
     p.add_argument(
+        "--refine-tracks", type=int, default=0, metavar="ROUNDS",
+        help="multi-view keypoint refinement of the model's tracks with the network's refiner, then bundle "
+        "adjustment, this many rounds (default 0: off; affineformer.sfm.refine)",
+    )
+    p.add_argument(
         "--export-hloc", metavar="DIR", default=None,
         help="also write the merged keypoints and matches as hloc's features.h5 / matches.h5 into DIR",
     )
@@ -81,6 +86,8 @@ def run(args: argparse.Namespace) -> int:
         # COLMAP verifies every pair itself (15 inliers); a pair-level overlap check tuned for two-view
         # use would drop weak but useful edges of the view graph
         args.min_verified = 0
+    if args.refine_tracks < 0:
+        raise UserError(f"--refine-tracks must be at least 0, got {args.refine_tracks}")
     if args.quantum <= 0:
         raise UserError(f"--quantum must be positive, got {args.quantum}")
     if args.min_matches < 1:
@@ -136,7 +143,42 @@ def run(args: argparse.Namespace) -> int:
         print("reconstruction failed: COLMAP could not register any image pair", file=sys.stderr)
         return 1
     print(f"{summary}; model in {summary.path}")
+    if args.refine_tracks > 0:
+        with colmap_log(verbose=not args.quiet):
+            refine_model(args, images, summary.path, match_fn if not args.merge else None)
     return 0
+
+
+def refine_model(args: argparse.Namespace, images, model_path, match_fn=None) -> None:
+    """Refine the tracks of the COLMAP model at ``model_path`` in place (:mod:`affineformer.sfm.refine`),
+    written atomically, and print what changed."""
+    import shutil
+
+    from ..io import unique_temp_path
+    from ..sfm.database import import_pycolmap
+    from ..sfm.refine import refine_reconstruction
+    from .match import build_matcher
+
+    pycolmap = import_pycolmap()
+    matcher = getattr(match_fn, "matcher", None) or build_matcher(args)
+    rec = pycolmap.Reconstruction(str(model_path))
+    stats = refine_reconstruction(rec, matcher, images, rounds=args.refine_tracks)
+    tmp = unique_temp_path(model_path)
+    tmp.mkdir()
+    try:
+        rec.write(str(tmp))
+        old = unique_temp_path(model_path)
+        model_path.rename(old)
+        tmp.rename(model_path)
+        shutil.rmtree(old)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp)
+    print(
+        f"refined {stats.moved} of {stats.observations} observations of {stats.tracks} tracks (median shift "
+        f"{stats.median_shift_px:.2f} px); mean reprojection error {stats.reprojection_before:.3f} -> "
+        f"{stats.reprojection_after:.3f} px"
+    )
 
 
 def matcher_settings(args: argparse.Namespace) -> str:

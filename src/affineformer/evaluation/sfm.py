@@ -38,7 +38,9 @@ SFM_SEED = 150_004
 SFM_FAMILIES = ("room", "clutter", "street", "plaza")
 SFM_FRAMES = 40
 SFM_SIZE = (640, 480)
-SFM_METHODS = ("affineformer", "colmap-sift")
+SFM_METHODS = ("affineformer", "affineformer-refined", "colmap-sift")
+#: ``reconstruct`` options of each affineformer method (beyond the pairs and the camera mode).
+AFFINEFORMER_OPTIONS = {"affineformer": [], "affineformer-refined": ["--refine-tracks", "1"]}
 AUC_THRESHOLDS = (5.0, 10.0, 20.0)
 #: Statistics of a method that returned no model.
 NO_MODEL = {"points": 0, "reprojection_error": float("nan")}
@@ -231,7 +233,7 @@ def run_affineformer(seq: Sequence, work: Path, pairs: str, extra: list[str] | N
     """``affineformer reconstruct`` on ``seq`` (single camera, ``pairs``) -> poses, stats."""
     from ..cli import main as cli_main
 
-    out = work / "affineformer"
+    out = work
     args = ["reconstruct", str(seq.frames), str(out), "--pairs", pairs, "--camera-mode", "single", "--quiet"]
     model = out / "sparse" / "0"
     if cli_main(args + list(extra or [])) != 0 or not model.is_dir():
@@ -289,8 +291,9 @@ def evaluate_sfm(
             work = work_dir / seq.folder.name
             work.mkdir(parents=True, exist_ok=True)
             t0 = time.perf_counter()
-            if m == "affineformer":
-                poses, stats = run_affineformer(seq, work, pairs, extra_args)
+            if m in AFFINEFORMER_OPTIONS:
+                options = AFFINEFORMER_OPTIONS[m] + list(extra_args or [])
+                poses, stats = run_affineformer(seq, work / m, pairs, options)
             else:
                 poses, stats = run_colmap_sift(seq, work, pairs)
             dt = time.perf_counter() - t0

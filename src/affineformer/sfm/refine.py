@@ -1,0 +1,167 @@
+"""Multi-view keypoint refinement of a reconstruction (issue 19; the idea of Detector-Free SfM, He et
+al. CVPR 2024, with this model's own learned refiner).
+
+Semi-dense matches depend on the pair: the same 3D point lands on slightly different pixels in each
+pair, and the 1 px merge of :mod:`.merge` leaves tracks whose observations disagree by a pixel or
+so. After the first reconstruction every track gets a *reference* observation (its smallest
+reprojection error), and every other observation of the track is moved to where the reference's
+content appears in that view: the refiner of the network (:class:`affineformer.model.refinement`,
+the same one that refines each pair's coarse matches, trained on exactly this question: where does
+the source window's centre lie in the target window) compares the reference's fine (1/2) feature
+window with a window of the other view around the current keypoint, for ``fine_iterations`` passes.
+The fine features are the backbone's, one map per image, so no pair is matched again. Bundle
+adjustment (pycolmap) then moves points and cameras to the refined observations.
+
+Decisions: the refiner, not a raw correlation, because the raw backbone features are not trained to
+be compared directly and the refiner is; the reference is the observation of smallest reprojection
+error after the first bundle adjustment, and it stays where it is (moving every view towards a
+common anchor is what makes the track consistent); an observation the refiner moves by more than
+:data:`MAX_SHIFT_PX` is left unchanged (a refiner window that sees something else).
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import dataclass
+
+import numpy as np
+
+#: An observation moved farther than this (pixels of the original image) keeps its position.
+MAX_SHIFT_PX = 4.0
+#: COLMAP's pixel origin is the corner of the first pixel; ours (docs/conventions.md) its centre.
+COLMAP_OFFSET = 0.5
+
+
+@dataclass
+class RefinementStats:
+    """Tracks and observations seen, observations moved, median shift (pixels), and the mean
+    reprojection error before and after the bundle adjustment."""
+
+    tracks: int
+    observations: int
+    moved: int
+    median_shift_px: float
+    reprojection_before: float
+    reprojection_after: float
+
+
+def refine_to_reference(model, feat_ref, feat_tgt, pts_ref, pts_tgt, iterations: int | None = None):
+    """Where the content at ``pts_ref`` ``(K, 2)`` (network pixels of the reference image, fine map
+    ``feat_ref`` ``(1, Cf, H2, W2)``) lies in the target image (fine map ``feat_tgt``), starting from
+    ``pts_tgt`` ``(K, 2)``: ``iterations`` passes of the model's refiner (default: the model's
+    ``fine_iterations``), under the caller's autocast (the fine maps' precision). Returns ``(K, 2)``
+    float32 network pixels of the target."""
+    import torch
+
+    from ..geometry import no_autocast
+
+    n = model.config.fine_iterations if iterations is None else int(iterations)
+    pts_ref = torch.as_tensor(pts_ref, dtype=torch.float32, device=feat_ref.device)
+    x = torch.as_tensor(pts_tgt, dtype=torch.float32, device=feat_ref.device)
+    if len(x) == 0:
+        return x
+    b = torch.zeros(len(x), dtype=torch.long, device=x.device)
+    source = model.refiner.source(feat_ref, b, pts_ref)
+    for _ in range(n):
+        step = model.refiner.offset(source, feat_tgt, b, x)
+        with no_autocast(x.device):
+            x = x + model.fine_radius_px * step.float()
+    return x
+
+
+def fine_map(model, image: np.ndarray, device, precision: str):
+    """The backbone's fine map ``(1, Cf, H2, W2)`` of one ``(H, W)`` image at network resolution (the
+    image zero-padded as the model pads it)."""
+    import torch
+
+    from ..model.affineformer import pad_image
+    from ..runtime import autocast
+
+    t = torch.from_numpy(np.ascontiguousarray(image, dtype=np.float32))[None, None].to(device)
+    with torch.inference_mode(), autocast(precision, device):
+        padded, _ = pad_image(t, None)
+        _, f = model.backbone(padded)
+    return f
+
+
+def track_table(rec) -> list[list[tuple[int, int]]]:
+    """Per 3D point of ``rec`` (pycolmap Reconstruction) with at least two observations, its
+    observations ``(image_id, point2D_idx)``, the reference (smallest reprojection error) first."""
+    tracks = []
+    for pid in sorted(rec.points3D):
+        p = rec.points3D[pid]
+        obs = [(int(e.image_id), int(e.point2D_idx)) for e in p.track.elements]
+        if len(obs) < 2:
+            continue
+        errs = []
+        for iid, idx in obs:
+            im = rec.images[iid]
+            proj = rec.cameras[im.camera_id].img_from_cam(im.cam_from_world() * p.xyz)
+            errs.append(float(np.linalg.norm(np.asarray(proj) - np.asarray(im.points2D[idx].xy))))
+        k = int(np.argmin(errs))
+        tracks.append([obs[k]] + obs[:k] + obs[k + 1:])
+    return tracks
+
+
+def refine_reconstruction(rec, matcher, image_dir, rounds: int = 1) -> RefinementStats:
+    """Refine the observations of ``rec`` (pycolmap Reconstruction, modified in place) with the
+    ``matcher``'s network (:class:`affineformer.Matcher`: its loading, resizing and precision), then
+    bundle-adjust; ``rounds`` times. ``image_dir``: the folder the reconstruction's image names are
+    relative to."""
+    from pathlib import Path
+
+    import pycolmap
+    import torch
+
+    from ..io import network_to_original
+    from ..runtime import autocast
+
+    model = matcher.model
+    names = {iid: rec.images[iid].name for iid in rec.reg_image_ids()}
+    loaded = {iid: matcher.load(Path(image_dir) / name, name) for iid, name in names.items()}
+    maps: dict[int, object] = {}
+
+    def fmap(iid: int):
+        if iid not in maps:
+            maps[iid] = fine_map(model, loaded[iid].image, matcher.device, matcher.precision)
+        return maps[iid]
+
+    def to_net(iid: int, xy: np.ndarray) -> np.ndarray:
+        s = np.asarray(loaded[iid].scale, np.float64)
+        return (np.asarray(xy, np.float64) - COLMAP_OFFSET + 0.5) / s - 0.5
+
+    before = float(rec.compute_mean_reprojection_error())
+    shifts: list[float] = []
+    n_tracks = n_obs = moved = 0
+    for _ in range(max(1, int(rounds))):
+        tracks = track_table(rec)
+        n_tracks, n_obs = len(tracks), sum(len(t) for t in tracks)
+        # group the non-reference observations by (reference image, target image)
+        groups: dict[tuple[int, int], list[tuple[int, int, int]]] = defaultdict(list)
+        for t in tracks:
+            ref_iid, ref_idx = t[0]
+            for iid, idx in t[1:]:
+                groups[(ref_iid, iid)].append((ref_idx, iid, idx))
+        for (ref_iid, iid), items in groups.items():
+            ref_xy = np.array([rec.images[ref_iid].points2D[r].xy for r, _, _ in items])
+            tgt_xy = np.array([rec.images[iid].points2D[i].xy for _, _, i in items])
+            with torch.inference_mode(), autocast(matcher.precision, matcher.device):
+                new = refine_to_reference(model, fmap(ref_iid), fmap(iid), to_net(ref_iid, ref_xy),
+                                          to_net(iid, tgt_xy)).float().cpu().numpy()
+            new = network_to_original(new, loaded[iid].scale).astype(np.float64) + COLMAP_OFFSET
+            shift = np.linalg.norm(new - tgt_xy, axis=1)
+            w, h = loaded[iid].original_size
+            ok = (shift <= MAX_SHIFT_PX) & np.isfinite(shift)
+            ok &= (new[:, 0] >= 0) & (new[:, 0] <= w) & (new[:, 1] >= 0) & (new[:, 1] <= h)
+            points2D = rec.images[iid].points2D
+            for (_, _, idx), xy, good in zip(items, new, ok, strict=True):
+                if good:
+                    points2D[idx].xy = xy
+            moved += int(ok.sum())
+            shifts += shift[ok].tolist()
+        options = pycolmap.BundleAdjustmentOptions()
+        pycolmap.bundle_adjustment(rec, options)
+    return RefinementStats(
+        n_tracks, n_obs, moved, float(np.median(shifts)) if shifts else 0.0, before,
+        float(rec.compute_mean_reprojection_error()),
+    )

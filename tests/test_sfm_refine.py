@@ -1,0 +1,60 @@
+"""Multi-view keypoint refinement (affineformer.sfm.refine): the network's refiner moves perturbed
+keypoints of a rendered scene back onto the reference's point, and a refined reconstruction keeps its
+cameras."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from affineformer import Matcher
+from affineformer.data.synthetic import cast_pixels, render_view
+from affineformer.evaluation import sfm
+from affineformer.sfm.refine import fine_map, refine_to_reference
+
+
+def test_refiner_moves_perturbed_keypoints_back_to_the_reference_point():
+    """Frames 0 and 1 of a rendered street sequence (320x240, exact geometry): points of frame 0 that
+    frame 1 sees, their true pixels in frame 1 moved by up to 1.5 px; the shipped refiner (fp32, four
+    passes) brings the median error from 1.2 px to under 0.3 px."""
+    w, h = 320, 240
+    scene, atlas, K, T = sfm.sequence_setup("street", sfm.SFM_SEED, 9, (w, h))
+    img0, img1 = (render_view(scene, atlas, K, T[k], w, h)["image"] for k in (0, 1))
+    ys, xs = np.mgrid[8:h - 8:6, 8:w - 8:6]
+    px = np.stack([xs.ravel(), ys.ravel()], 1).astype(np.float64)
+    hit = cast_pixels(scene, K, T[0], px)
+    ok = hit["depth"] > 0
+    Xc = np.linalg.inv(K) @ np.c_[px[ok], np.ones(ok.sum())].T * hit["depth"][ok]
+    Xh = np.r_[T[0][:3, :3].T @ (Xc - T[0][:3, 3:]), np.ones((1, ok.sum()))]
+    q = K @ T[1][:3] @ Xh
+    u1, z1 = (q[:2] / q[2]).T, (T[1][:3] @ Xh)[2]
+    inside = (z1 > 0) & (u1[:, 0] > 8) & (u1[:, 0] < w - 8) & (u1[:, 1] > 8) & (u1[:, 1] < h - 8)
+    back = cast_pixels(scene, K, T[1], u1[inside])
+    seen = np.abs(back["depth"] - z1[inside]) < 1e-4 * z1[inside]
+    src, truth = px[ok][inside][seen], u1[inside][seen]
+    assert len(truth) > 500
+    start = truth + np.random.default_rng(0).uniform(-1.5, 1.5, truth.shape)
+    m = Matcher("light", device="cpu", precision="fp32")
+    with torch.inference_mode():
+        f0, f1 = (fine_map(m.model, im, m.device, "fp32") for im in (img0, img1))
+        moved = refine_to_reference(m.model, f0, f1, src, start).numpy()
+    before = np.median(np.linalg.norm(start - truth, axis=1))
+    after = np.median(np.linalg.norm(moved - truth, axis=1))
+    assert before > 1.0 and after < 0.3
+
+
+def test_reconstruct_with_track_refinement(tmp_path, capsys):
+    """``reconstruct --refine-tracks 1`` on 6 small rendered frames: the refinement moves most
+    non-reference observations, bundle adjustment keeps every camera the mapping registered (5 or 6
+    here), and the benchmark reads the refined model (its poses against the ground truth)."""
+    seq = sfm.render_sequence("room", tmp_path / "cache", n_frames=6, size=(192, 144))
+    poses, stats = sfm.run_affineformer(seq, tmp_path / "work", "sequential:2", ["--refine-tracks", "1"])
+    out = capsys.readouterr().out
+    line = next(ln for ln in out.splitlines() if ln.startswith("refined "))
+    moved, total = (int(v) for v in line.split()[1:4:2])
+    assert moved > 0.5 * total > 0
+    mapped = next(ln for ln in out.splitlines() if ln.startswith("registered "))  # "registered 5/6 images"
+    registered = int(mapped.split()[1].split("/")[0])
+    assert len(poses) == registered >= 5 and stats["points"] > 100  # every camera of the mapping kept
+    errors = [r["rot"] for r in sfm.pairwise_errors(seq.poses(), poses) if np.isfinite(r["rot"])]
+    assert np.median(errors) < 3.0
