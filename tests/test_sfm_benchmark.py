@@ -87,7 +87,7 @@ def test_colmap_sift_reconstructs_a_rendered_sequence(tmp_path):
     """COLMAP's own SIFT pipeline (the baseline of the benchmark) on 12 rendered clutter frames, one
     thread: every frame registers and the poses are right to a few degrees."""
     seq = sfm.render_sequence("clutter", tmp_path / "cache", n_frames=12, size=(320, 240))
-    poses, stats = sfm.run_colmap_sift(seq, tmp_path / "work", "sequential:5", num_threads=1)
+    poses, stats = sfm.run_colmap_sift(seq, tmp_path / "work", "sequential:5", mapping_threads=1)
     summary = sfm.summarize(sfm.pairwise_errors(seq.poses(), poses), len(poses), 12)
     assert summary["registered"] == 12 and stats["points"] > 200
     assert summary["median_rot"] < 2.0 and summary["auc@20"] > 50.0

@@ -62,6 +62,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     add_matcher_arguments(p)
     p.add_argument(
+        "--colmap-threads", type=int, default=-1, metavar="N",
+        help="threads of COLMAP's mapping (default -1: all; a fixed count makes runs repeatable)",
+    )
+    p.add_argument(
         "--refine-tracks", type=int, default=0, metavar="ROUNDS",
         help="multi-view keypoint refinement of the model's tracks with the network's refiner, then bundle "
         "adjustment, this many rounds (default 0: off; affineformer.sfm.refine)",
@@ -127,6 +131,7 @@ def run(args: argparse.Namespace) -> int:
             camera_mode=args.camera_mode,
             quantum=args.quantum,
             min_matches=args.min_matches,
+            num_threads=args.colmap_threads,
         )
     if args.export_hloc is not None:
         from ..sfm.hloc_io import write_hloc

@@ -41,6 +41,10 @@ SFM_SIZE = (640, 480)
 SFM_METHODS = ("affineformer", "affineformer-refined", "colmap-sift")
 #: ``reconstruct`` options of each affineformer method (beyond the pairs and the camera mode).
 AFFINEFORMER_OPTIONS = {"affineformer": [], "affineformer-refined": ["--refine-tracks", "1"]}
+#: COLMAP threads of every method's mapping: one, so that a run is repeatable (COLMAP is deterministic
+#: for a seed only at a fixed thread count; on 8-frame sequences two multithreaded runs differed by up
+#: to 50 AUC@5 points).
+MAPPING_THREADS = 1
 AUC_THRESHOLDS = (5.0, 10.0, 20.0)
 #: Statistics of a method that returned no model.
 NO_MODEL = {"points": 0, "reprojection_error": float("nan")}
@@ -234,14 +238,15 @@ def run_affineformer(seq: Sequence, work: Path, pairs: str, extra: list[str] | N
     from ..cli import main as cli_main
 
     out = work
-    args = ["reconstruct", str(seq.frames), str(out), "--pairs", pairs, "--camera-mode", "single", "--quiet"]
+    args = ["reconstruct", str(seq.frames), str(out), "--pairs", pairs, "--camera-mode", "single", "--quiet",
+            "--colmap-threads", str(MAPPING_THREADS)]
     model = out / "sparse" / "0"
     if cli_main(args + list(extra or [])) != 0 or not model.is_dir():
         return {}, dict(NO_MODEL)
     return reconstruction_poses(model)
 
 
-def run_colmap_sift(seq: Sequence, work: Path, pairs: str, num_threads: int = -1):
+def run_colmap_sift(seq: Sequence, work: Path, pairs: str, mapping_threads: int = MAPPING_THREADS):
     """pycolmap's SIFT pipeline (:func:`affineformer.data.real.pseudo_gt.sift_reconstruction`:
     extraction, matching of the same pairs, incremental mapping) on ``seq`` with one shared camera of
     the model ``affineformer reconstruct`` uses (SIMPLE_RADIAL) -> poses, stats."""
@@ -252,7 +257,7 @@ def run_colmap_sift(seq: Sequence, work: Path, pairs: str, num_threads: int = -1
         model = sift_reconstruction(
             seq.frames, work / "colmap-sift", list(seq.names), single_camera=True,
             matching="exhaustive" if overlap is None else "sequential", overlap=overlap or 1,
-            quadratic_overlap=False, num_threads=num_threads,
+            quadratic_overlap=False, mapping_threads=mapping_threads,
         )
     except UserError:
         return {}, dict(NO_MODEL)

@@ -125,10 +125,13 @@ def run_mapping(
     image_dir: str | Path,
     output_dir: str | Path,
     min_model_size: int | None = None,
+    num_threads: int = -1,
 ) -> ReconstructionSummary:
     """Incremental mapping; models are written to ``output_dir/0``, ``1``, ... (largest first).
 
     ``min_model_size`` defaults to ``min(10, number of images)`` so that small scenes still count.
+    ``num_threads``: COLMAP's threads (-1: all); the mapping is repeatable for a seed only at a fixed
+    thread count.
     """
     pycolmap = import_pycolmap()
     database_path, output_dir = Path(database_path), Path(output_dir)
@@ -139,6 +142,7 @@ def run_mapping(
         db.close()
     options = pycolmap.IncrementalPipelineOptions()
     options.min_model_size = int(min_model_size or max(2, min(10, num_images)))
+    options.num_threads = int(num_threads)
     options.random_seed = 0
     options.mapper.random_seed = 0
     options.triangulation.random_seed = 0

@@ -125,6 +125,7 @@ def reconstruct_from_cache(
     camera_mode: str = "auto",
     quantum: float = 1.0,
     min_matches: int = 15,
+    num_threads: int = -1,
 ) -> tuple[MergedMatches, int, ReconstructionSummary]:
     """Merge the cached pairs with at least ``min_matches``, write and verify the database, map.
 
@@ -150,5 +151,5 @@ def reconstruct_from_cache(
     database = output_dir / "database.db"
     write_database(database, image_dir, merged, camera_mode=camera_mode)
     verified = verify_matches(database, min_inliers=min_matches)
-    summary = run_mapping(database, image_dir, output_dir / "sparse")
+    summary = run_mapping(database, image_dir, output_dir / "sparse", num_threads=num_threads)
     return merged, verified, summary

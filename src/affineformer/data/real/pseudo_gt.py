@@ -105,12 +105,14 @@ def sift_reconstruction(
     K: np.ndarray | None = None,
     overlap: int = 12,
     quadratic_overlap: bool = True,
+    mapping_threads: int | None = None,
 ) -> Path:
     """COLMAP's own SIFT pipeline on the images of ``image_dir``: extraction, matching, incremental
     mapping with bundle adjustment. Returns the folder of the model with the most registered images
     (``work_dir/sparse/N``); arguments as for :func:`reconstruct`; ``overlap`` is the window of
     sequential matching (each image with the next ``overlap`` images) and ``quadratic_overlap``
-    COLMAP's extension of it to the images ``2^k`` further on."""
+    COLMAP's extension of it to the images ``2^k`` further on; ``mapping_threads``: threads of the
+    mapping alone (default ``num_threads``)."""
     from ...sfm.database import import_pycolmap
 
     pycolmap = import_pycolmap()
@@ -157,7 +159,7 @@ def sift_reconstruction(
     else:
         raise ValueError(f"unknown matching {matching!r}")
     options = pycolmap.IncrementalPipelineOptions()
-    options.num_threads = num_threads
+    options.num_threads = num_threads if mapping_threads is None else int(mapping_threads)
     options.random_seed = seed
     if K is not None:
         options.ba_refine_focal_length = False
