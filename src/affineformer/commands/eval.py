@@ -73,6 +73,10 @@ def _add_common(p: argparse.ArgumentParser, benchmarks: tuple[str, ...]) -> None
         help="AffineFormer two-pass mode (default: the weights' validated value; "
         "'none' = the paper's single pass)",
     )
+    p.add_argument(
+        "--rotation", choices=("none", "search"), default="none",
+        help="AffineFormer: also try image 1 turned by 90/180/270 degrees (default none)",
+    )
     add_precision_argument(p)
     p.add_argument(
         "--threshold", type=float, default=None,
@@ -271,6 +275,7 @@ def run(args: argparse.Namespace) -> int:
         "threshold": args.threshold,
         "min_confidence": args.min_confidence,
         "min_verified": args.min_verified,
+        "rotation": args.rotation,
         "loftr_weights": args.loftr_weights,
         "max_keypoints": args.max_keypoints,
         "device": args.device,
@@ -283,6 +288,7 @@ def run(args: argparse.Namespace) -> int:
         "variant": args.variant,
         "weights": args.weights,
         "prewarp": args.prewarp,
+        "rotation": args.rotation,
         "threshold": args.threshold,
         "min_confidence": args.min_confidence,
         "precision": next((m.matcher.precision for m in methods if hasattr(m, "matcher")), args.precision),

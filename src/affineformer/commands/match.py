@@ -92,6 +92,13 @@ def add_matcher_arguments(p: argparse.ArgumentParser) -> None:
         help="two-pass matching: warp one image by this transform fitted to a first pass, match again "
         "(default: the weights' validated value, none without one; docs/design.md)",
     )
+    p.add_argument(
+        "--rotation",
+        choices=("none", "search"),
+        default="none",
+        help="search: also try image 1 turned by 90, 180 and 270 degrees and keep the turn that verifies "
+        "best (4 quick passes more; default none: pairs turned beyond about 50 degrees give few matches)",
+    )
 
 
 def add_precision_argument(p: argparse.ArgumentParser) -> None:
@@ -128,6 +135,7 @@ def build_matcher(args: argparse.Namespace):
             precision=args.precision,
             min_confidence=getattr(args, "min_confidence", 0.0),
             min_verified=getattr(args, "min_verified", None),
+            rotation=getattr(args, "rotation", "none"),
         )
     for w in caught:
         print(f"warning: {str(w.message).splitlines()[0]}", file=sys.stderr)

@@ -217,6 +217,7 @@ def matcher_settings(args: argparse.Namespace) -> str:
             "prewarp": args.prewarp,
             "min_confidence": getattr(args, "min_confidence", 0.0),
             "min_verified": getattr(args, "min_verified", None),
+            "rotation": getattr(args, "rotation", "none"),
             "precision": resolve_precision(args.precision, resolve_device(args.device)),
         },
         sort_keys=True,

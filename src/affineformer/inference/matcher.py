@@ -35,6 +35,8 @@ DEFAULT_MAX_SIZE = 1600
 #: Side multiple the model pads to; pairs whose padded sizes agree share a batch.
 PAD_MULTIPLE = 32
 GEOMETRIES = ("homography", "fundamental", "essential")
+#: ``Matcher(rotation=...)``: "none", or "search" (:mod:`affineformer.inference.rotation`).
+ROTATION_MODES = ("none", "search")
 #: Default RANSAC thresholds in original-image pixels.
 DEFAULT_RANSAC_THRESHOLD = {"homography": 3.0, "fundamental": 1.0, "essential": 1.0}
 #: RANSAC confidence and iteration cap of :meth:`Matcher.match`'s ``geometry``.
@@ -55,6 +57,8 @@ class MatchResult:
         matrix: the fitted ``(3, 3)`` H (image 0 -> 1), F or E (``x1^T F x0 = 0``), or ``None``
             when not requested or not estimable (too few matches / degenerate).
         rotation, translation: relative pose ``X1 = R X0 + t`` (``|t| = 1``) for "essential".
+        turn1: quarter turns (counter-clockwise) of image 1 that the rotation search chose (0 without
+            the search); the keypoints are in image 1's own frame either way.
         image_size0, image_size1: ``(W, H)`` of the original images.
         scale0, scale1: original pixels per network pixel ``(sx, sy)``.
         network_size0, network_size1: ``(W, H)`` of the images the network saw.
@@ -78,6 +82,7 @@ class MatchResult:
     rotation: np.ndarray | None = None
     translation: np.ndarray | None = None
     intermediates: list[dict[str, np.ndarray]] | None = field(default=None, repr=False)
+    turn1: int = 0
 
     def __len__(self) -> int:
         return int(len(self.keypoints0))
@@ -164,6 +169,8 @@ class Matcher:
         feature_cache: keep the backbone outputs of this many most recently matched images (0: off)
             and reuse them when the same :class:`LoadedImage` object comes again in a later pair, so an
             image matched with several others (``reconstruct``) runs the backbone once.
+        rotation: "none", or "search": try image 1 turned by 0, 90, 180 and 270 degrees and match the
+            turn whose quick pass verifies best (:mod:`affineformer.inference.rotation`).
         first_pass_scale: with a prewarp, run the first pass (whose job is the global transform) on
             the pair downscaled by this factor in (0, 1]; pairs that are not warped then get a
             full-resolution single pass (docs/design.md "A first pass at reduced resolution").
@@ -182,6 +189,7 @@ class Matcher:
         min_verified: int | None = None,
         first_pass_scale: float = 1.0,
         feature_cache: int = 0,
+        rotation: str = "none",
     ) -> None:
         import torch
 
@@ -219,6 +227,9 @@ class Matcher:
         if self.min_verified < 0:
             raise UserError(f"min_verified must be at least 0, got {min_verified}")
         self.first_pass_scale = float(first_pass_scale)
+        if rotation not in ROTATION_MODES:
+            raise UserError(f"rotation must be one of {', '.join(ROTATION_MODES)}, got {rotation!r}")
+        self.rotation = rotation
         if int(feature_cache) < 0:
             raise UserError(f"feature_cache must be at least 0, got {feature_cache}")
         self.feature_cache = int(feature_cache)
@@ -306,6 +317,8 @@ class Matcher:
             return cache[key]
 
         loaded = [(get(a), get(b)) for a, b in pairs]
+        turns = [self._best_turn(a, b) if self.rotation == "search" else 0 for a, b in loaded]
+        loaded = [(a, _turned(b, k)) for (a, b), k in zip(loaded, turns, strict=True)]
         groups: dict[tuple[int, ...], list[int]] = {}
         for k, (a, b) in enumerate(loaded):
             groups.setdefault(_padded_key(a) + _padded_key(b), []).append(k)
@@ -317,6 +330,8 @@ class Matcher:
                 for k, res in zip(
                     chunk, self._forward([loaded[k] for k in chunk], return_intermediates), strict=True
                 ):
+                    if turns[k]:
+                        res = _unturned(res, turns[k])
                     if geometry is not None:
                         res.geometry = geometry
                         res.matrix, res.inliers, res.rotation, res.translation = estimate_geometry(
@@ -371,6 +386,34 @@ class Matcher:
                 pair = self._calibrated(self._verified(pair, log.get(kept)))
                 results.append(self._result(pair, im0, im1, out, b, with_intermediates))
         return results
+
+    def _best_turn(self, im0: LoadedImage, im1: LoadedImage) -> int:
+        """The quarter turn of ``im1`` whose single pass at reduced resolution holds the most
+        fundamental-matrix inliers (ties: the smaller turn)."""
+        import torch
+
+        from ..data.common import resize_image, resized_size
+        from ..runtime import autocast
+        from .prewarp import verified_inliers
+        from .rotation import SEARCH_SCALE, TURNS
+
+        scale = min(SEARCH_SCALE, self.first_pass_scale)
+
+        def small(img: np.ndarray) -> np.ndarray:
+            h, w = img.shape
+            return resize_image(img, resized_size(w, h, max(8, round(max(w, h) * scale)), 1))
+
+        best, best_count = 0, -1
+        a = small(im0.image)
+        with torch.inference_mode(), autocast(self.precision, self.device):
+            for k in TURNS:
+                b = small(np.ascontiguousarray(np.rot90(im1.image, k)))
+                out = self.model(_stack([a], [b], self.device))
+                k0, k1 = (out[f"keypoints{i}"].double().cpu().numpy() for i in (0, 1))
+                count = int(verified_inliers(k0, k1).sum()) if len(k0) >= 8 else 0
+                if count > best_count:
+                    best, best_count = k, count
+        return best
 
     def _remember(self, image: LoadedImage, features: tuple | None) -> None:
         """Keep ``image``'s backbone output, dropping the least recently stored beyond the cache size."""
@@ -485,6 +528,39 @@ def _own_features(out: dict, batch: dict, side: int, b: int, image: LoadedImage)
         return None
     coarse, fine = out[f"features{side}"]
     return coarse[b : b + 1], fine[b : b + 1]
+
+
+def _turned(image: LoadedImage, k: int) -> LoadedImage:
+    """``image`` turned by ``k`` quarter turns (``np.rot90``), as if the original had been."""
+    if k % 4 == 0:
+        return image
+    swap = k % 2 == 1
+    return LoadedImage(
+        image=np.ascontiguousarray(np.rot90(image.image, k)),
+        scale=image.scale[::-1] if swap else image.scale,
+        original_size=image.original_size[::-1] if swap else image.original_size,
+        name=image.name,
+    )
+
+
+def _unturned(res: MatchResult, k: int) -> MatchResult:
+    """``res`` of a pair whose image 1 was turned by ``k`` quarter turns, in image 1's own frame."""
+    from dataclasses import replace
+
+    from .rotation import unrotated_points
+
+    swap = k % 2 == 1
+    w, h = res.image_size1[::-1] if swap else res.image_size1  # the unturned original's size
+    kp1 = unrotated_points(res.keypoints1, k, w, h).astype(np.float32)
+    return replace(
+        res,
+        keypoints1=kp1,
+        image_size1=(w, h),
+        scale1=res.scale1[::-1] if swap else res.scale1,
+        network_size1=res.network_size1[::-1] if swap and res.network_size1 else res.network_size1,
+        intermediates=None if k else res.intermediates,
+        turn1=k,
+    )
 
 
 def _stack(images0: list[np.ndarray], images1: list[np.ndarray], device) -> dict:

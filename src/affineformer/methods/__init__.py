@@ -60,6 +60,7 @@ def build_method(name: str, **options: Any) -> Method:
             options.get("min_confidence") or 0.0,
             options.get("min_verified"),
             options.get("first_pass_scale") or 1.0,
+            options.get("rotation") or "none",
         )
     if key == "xfeat":
         from .learned import XFeatMatcher
