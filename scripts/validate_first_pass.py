@@ -88,7 +88,8 @@ def main(argv: list[str] | None = None) -> int:
     for name, bench in benches.items():
         r = evaluate(bench, methods, EvalConfig(top_k=None), progress=False)
         for m in methods:
-            row = {k: v for k, v in r["methods"][m.name].items() if "per_pair" not in k}
+            lists = ("per_pair", "nonoverlap_per_pair")
+            row = {k: v for k, v in r["methods"][m.name].items() if k not in lists}
             row["num_pairs"] = len(r["methods"][m.name]["per_pair"])
             results[m.name][name] = row
             keys = ("auc@5", "auc@10", "auc@20") if "auc@10" in row else ("auc@1px", "auc@3px", "auc@5px")
