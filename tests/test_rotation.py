@@ -58,3 +58,21 @@ def test_search_matches_turned_pairs_like_the_upright_one(sample):
     assert search.match(a, b).turn1 == 0
     with pytest.raises(UserError, match="rotation must be one of"):
         Matcher("light", weights=None, device="cpu", rotation="spin")
+
+
+def test_rotated_homography_split_covers_every_rotation():
+    """``synthetic-rotated``: the rotation of the homographies' linear part at the image centre spans
+    the whole circle (more than half the pairs beyond 45 degrees), and the split has its own name."""
+    from affineformer.evaluation.benchmarks import build_benchmark
+    from affineformer.inference.prewarp import jacobian
+
+    bench = build_benchmark("homography", "synthetic-rotated", None, 12)
+    assert bench.name == "synthetic-rotated" and len(bench) == 12
+    angles = []
+    for key in bench.keys:
+        p = bench.load(key)
+        J = jacobian(p.H_0to1, np.array([(p.image0.shape[1] - 1) / 2, (p.image0.shape[0] - 1) / 2]))
+        angles.append(np.degrees(np.arctan2(J[1, 0] - J[0, 1], J[0, 0] + J[1, 1])))
+        assert p.name.startswith("synthetic-rotated/")
+    angles = np.abs(angles)
+    assert np.mean(angles > 45) > 0.5 and angles.max() > 120

@@ -40,6 +40,8 @@ image corners (corner pixel centres (0,0), (W-1,0), (W-1,H-1), (0,H-1)); the tab
 Benchmarks:
   synthetic   graded random homographies of held-out texture collages (offline, fixed seed), or of
               the photos in --data-root when given; 300 pairs, --max-pairs defaults to 24
+  synthetic-rotated  the same with any rotation (uniform over 360 deg), its own seed; AffineFormer
+              handles it with --rotation search
   hpatches    --data-root: folder of the sequences <seq>/1.ppm..6.ppm, H_1_2..H_1_6
 
 Examples:
@@ -204,7 +206,7 @@ def register(subparsers) -> None:
         epilog=HOMOGRAPHY_EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    _add_common(hom, ("synthetic", "hpatches"))
+    _add_common(hom, ("synthetic", "synthetic-rotated", "hpatches"))
     hom.set_defaults(func=run, task="homography", cache_dir=None, split="test")
     sfm = sub.add_parser(
         "sfm",
@@ -255,7 +257,7 @@ def run(args: argparse.Namespace) -> int:
     if args.top_k is not None and args.top_k < 1:
         raise UserError("--top-k must be at least 1")
     max_pairs = args.max_pairs
-    if max_pairs is None and args.benchmark in ("synthetic", "synthetic-plaza"):
+    if max_pairs is None and args.benchmark in ("synthetic", "synthetic-plaza", "synthetic-rotated"):
         max_pairs = SYNTHETIC_DEFAULT_MAX_PAIRS
     top_k = args.top_k
     if top_k is None and args.benchmark == "hpatches":

@@ -29,7 +29,7 @@ import numpy as np
 from ..errors import UserError
 
 POSE_BENCHMARKS = ("real", "megadepth-1500", "scannet-1500", "synthetic", "synthetic-plaza")
-HOMOGRAPHY_BENCHMARKS = ("hpatches", "synthetic")
+HOMOGRAPHY_BENCHMARKS = ("hpatches", "synthetic", "synthetic-rotated")
 
 
 @dataclass
@@ -172,6 +172,12 @@ def build_benchmark(
             return HPatches(data_root, max_pairs=max_pairs)
         if name == "synthetic":
             return SyntheticHomography(data_root=data_root, max_pairs=max_pairs)
+        if name == "synthetic-rotated":
+            from .synthetic import ROTATED_HOMOGRAPHY_SEED
+
+            return SyntheticHomography(
+                seed=ROTATED_HOMOGRAPHY_SEED, data_root=data_root, max_pairs=max_pairs, rotated=True
+            )
         raise UserError(
             f"unknown homography benchmark {name!r}; expected one of {', '.join(HOMOGRAPHY_BENCHMARKS)}"
         )

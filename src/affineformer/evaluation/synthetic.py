@@ -6,6 +6,8 @@
 - ``synthetic-plaza`` (pose): the same with the held-back scene family ``plaza``
   (:mod:`affineformer.data.scene_families`: buildings around an open square, sky at infinity,
   viewpoint changes up to 60 degrees, relighting, camera roll), which training never renders.
+- ``synthetic-rotated`` (homography): the same with the rotation drawn uniformly over 360 degrees
+  (issue 20), its own seed.
 - ``synthetic`` (homography): collages of held-out procedural textures (or the photos of
   ``data_root`` when given) warped by graded random homographies, with photometric changes.
 """
@@ -23,6 +25,7 @@ from .benchmarks import Benchmark, HomographyPair, PosePair, _gray
 SYNTHETIC_POSE_SEED = 150_001
 SYNTHETIC_HOMOGRAPHY_SEED = 150_002
 PLAZA_POSE_SEED = 150_003
+ROTATED_HOMOGRAPHY_SEED = 150_005
 SYNTHETIC_POSE_PAIRS = 300
 SYNTHETIC_HOMOGRAPHY_PAIRS = 300
 SYNTHETIC_SIZE = (512, 384)  # (W, H), multiples of 32
@@ -228,8 +231,12 @@ class SyntheticHomography(Benchmark):
         size: tuple[int, int] = SYNTHETIC_SIZE,
         data_root: str | Path | None = None,
         max_pairs: int | None = None,
+        rotated: bool = False,
     ) -> None:
         self.seed, self.size = int(seed), (int(size[0]), int(size[1]))
+        self.rotated = bool(rotated)
+        if self.rotated:
+            self.name = "synthetic-rotated"
         self.difficulty = synthetic_difficulties(num_pairs)
         self.files: list[Path] | None = None
         if data_root is not None:
@@ -249,16 +256,19 @@ class SyntheticHomography(Benchmark):
         else:
             src, label = texture_collage(rng), "collage"
         photometric = PhotometricConfig(p_motion_blur=0.0, p_jpeg=0.0)
+        kwargs = graded_homography_kwargs(d)
+        if self.rotated:
+            kwargs["max_angle"] = 180.0  # any rotation; scale and perspective stay graded
         part = make_homography_pair(
             src,
             rng,
             self.size,
             crop_scale=(1.0, 1.3),
-            homography=graded_homography_kwargs(d),
+            homography=kwargs,
             photometric=photometric,
         )
         return HomographyPair(
-            name=f"synthetic/{self.seed}/{key}/{label}",
+            name=f"{self.name}/{self.seed}/{key}/{label}",
             image0=part["image0"],
             image1=part["image1"],
             H_0to1=np.asarray(part["H_0to1"], dtype=np.float64),
