@@ -93,6 +93,13 @@ class SceneModel:
         return np.unique(self.obs_point[self.obs_image == i])
 
 
+def _image_names(image_dir: Path, image_names: Sequence[str] | None) -> list[str]:
+    """``image_names`` sorted, or every file of ``image_dir`` when None or empty."""
+    if image_names:
+        return sorted(image_names)
+    return sorted(p.name for p in Path(image_dir).iterdir() if p.is_file())
+
+
 def sift_reconstruction(
     image_dir: str | Path,
     work_dir: str | Path,
@@ -121,7 +128,7 @@ def sift_reconstruction(
         shutil.rmtree(work)
     (work / "sparse").mkdir(parents=True)
     db = work / "database.db"
-    names = sorted(image_names) if image_names else sorted(p.name for p in image_dir.iterdir() if p.is_file())
+    names = _image_names(image_dir, image_names)
     if len(names) < 2:
         raise UserError(f"{image_dir}: need at least two images to reconstruct, found {len(names)}")
     pycolmap.set_random_seed(seed)
@@ -201,10 +208,7 @@ def reconstruct(
     from ...sfm.database import import_pycolmap
 
     pycolmap = import_pycolmap()
-    if image_names:
-        names = sorted(image_names)
-    else:
-        names = sorted(p.name for p in Path(image_dir).iterdir() if p.is_file())
+    names = _image_names(Path(image_dir), image_names)
     sparse = sift_reconstruction(
         image_dir, work_dir, names, single_camera, matching, max_features, num_threads, seed, K
     )
