@@ -67,8 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     from affineformer.errors import UserError
-    from affineformer.evaluation.benchmarks import validation_benchmarks
-    from affineformer.evaluation.runner import EvalConfig, evaluate
+    from affineformer.evaluation.benchmarks import evaluate_validation, validation_benchmarks
     from affineformer.methods import build_method
 
     try:
@@ -84,17 +83,7 @@ def main(argv: list[str] | None = None) -> int:
     first = methods[0].matcher
     print(f"weights {args.weights}, prewarp {first.prewarp}, precision {first.precision}, "
           f"first pass at 1 vs {args.scale:g}", flush=True)
-    results: dict = {"full": {}, "small": {}}
-    for name, bench in benches.items():
-        r = evaluate(bench, methods, EvalConfig(top_k=None), progress=False)
-        for m in methods:
-            lists = ("per_pair", "nonoverlap_per_pair")
-            row = {k: v for k, v in r["methods"][m.name].items() if k not in lists}
-            row["num_pairs"] = len(r["methods"][m.name]["per_pair"])
-            results[m.name][name] = row
-            keys = ("auc@5", "auc@10", "auc@20") if "auc@10" in row else ("auc@1px", "auc@3px", "auc@5px")
-            print(f"{name:22s} {m.name:6s} " + " ".join(f"{k} {row[k]:5.1f}" for k in keys)
-                  + f" matches {row['num_matches']:6.0f} s/pair {row['seconds_per_pair']:.3f}", flush=True)
+    results = evaluate_validation(benches, methods, seconds=True)
     ok, lines = verdict(results["full"], results["small"], args.min_saving)
     print("\n".join(lines))
     if args.output:

@@ -59,8 +59,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     from affineformer.errors import UserError
-    from affineformer.evaluation.benchmarks import validation_benchmarks
-    from affineformer.evaluation.runner import EvalConfig, evaluate
+    from affineformer.evaluation.benchmarks import evaluate_validation, validation_benchmarks
     from affineformer.methods import build_method
     from affineformer.weights import default_weights_path, read_inference_defaults, set_inference_defaults
 
@@ -84,15 +83,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     print(f"baseline {baseline}\ncandidate {candidate}\ninference defaults (both): "
           + ", ".join(f"{k}={v}" for k, v in inference.items() if k != "confidence_calibration"), flush=True)
-    results: dict = {"baseline": {}, "candidate": {}}
-    for name, bench in benches.items():
-        r = evaluate(bench, methods, EvalConfig(top_k=None), progress=False)
-        for m in methods:
-            row = {k: v for k, v in r["methods"][m.name].items() if "per_pair" not in k}
-            results[m.name][name] = row
-            keys = ("auc@5", "auc@10", "auc@20") if "auc@10" in row else ("auc@1px", "auc@3px", "auc@5px")
-            print(f"{name:22s} {m.name:10s} " + " ".join(f"{k} {row[k]:5.1f}" for k in keys)
-                  + f" matches {row['num_matches']:6.0f}", flush=True)
+    results = evaluate_validation(benches, methods)
     ok, lines = verdict(results["baseline"], results["candidate"], args.min_gain, args.pose_slack,
                         args.homography_slack)
     print("\n".join(lines))

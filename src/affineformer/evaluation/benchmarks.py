@@ -213,3 +213,29 @@ def validation_benchmarks(
             seed=VALIDATION_SEED, data_root=TRAINING_PHOTOS, max_pairs=homography_pairs
         ),
     }
+
+
+def evaluate_validation(benches: dict[str, Benchmark], methods: list, seconds: bool = False) -> dict:
+    """Every method (distinct ``name``s) on every benchmark of ``benches`` (one
+    :func:`affineformer.evaluation.runner.evaluate` run each: pairs given to the methods in turn),
+    printing one line per benchmark and method (AUCs, mean matches and, with ``seconds``, seconds per
+    pair). Returns ``{method name: {benchmark: row}}``, a row being the runner's metrics without its
+    per-pair lists, plus ``num_pairs``."""
+    from .runner import EvalConfig, evaluate
+
+    results: dict = {m.name: {} for m in methods}
+    width = max(len(m.name) for m in methods)
+    for name, bench in benches.items():
+        r = evaluate(bench, methods, EvalConfig(top_k=None), progress=False)
+        for m in methods:
+            lists = ("per_pair", "nonoverlap_per_pair")
+            row = {k: v for k, v in r["methods"][m.name].items() if k not in lists}
+            row["num_pairs"] = len(r["methods"][m.name]["per_pair"])
+            results[m.name][name] = row
+            keys = ("auc@5", "auc@10", "auc@20") if "auc@10" in row else ("auc@1px", "auc@3px", "auc@5px")
+            line = f"{name:22s} {m.name:{width}s} " + " ".join(f"{k} {row[k]:5.1f}" for k in keys)
+            line += f" matches {row['num_matches']:6.0f}"
+            if seconds:
+                line += f" s/pair {row['seconds_per_pair']:.3f}"
+            print(line, flush=True)
+    return results
