@@ -392,22 +392,16 @@ class Matcher:
         fundamental-matrix inliers (ties: the smaller turn)."""
         import torch
 
-        from ..data.common import resize_image, resized_size
         from ..runtime import autocast
         from .prewarp import verified_inliers
         from .rotation import SEARCH_SCALE, TURNS
 
         scale = min(SEARCH_SCALE, self.first_pass_scale)
-
-        def small(img: np.ndarray) -> np.ndarray:
-            h, w = img.shape
-            return resize_image(img, resized_size(w, h, max(8, round(max(w, h) * scale)), 1))
-
         best, best_count = 0, -1
-        a = small(im0.image)
+        a = _downscaled(im0.image, scale)
         with torch.inference_mode(), autocast(self.precision, self.device):
             for k in TURNS:
-                b = small(np.ascontiguousarray(np.rot90(im1.image, k)))
+                b = _downscaled(np.ascontiguousarray(np.rot90(im1.image, k)), scale)
                 out = self.model(_stack([a], [b], self.device))
                 k0, k1 = (out[f"keypoints{i}"].double().cpu().numpy() for i in (0, 1))
                 count = int(verified_inliers(k0, k1).sum()) if len(k0) >= 8 else 0
@@ -430,16 +424,12 @@ class Matcher:
         second pass, any other the full-resolution single pass."""
         import torch
 
-        from ..data.common import resize_image, resized_size
         from ..runtime import autocast
         from .prewarp import rematch
 
-        small, scales = [], []
-        for im in (im0.image, im1.image):
-            h, w = im.shape
-            size = resized_size(w, h, max(8, round(max(w, h) * self.first_pass_scale)), 1)
-            small.append(resize_image(im, size))
-            scales.append((w / size[0], h / size[1]))
+        small = [_downscaled(im, self.first_pass_scale) for im in (im0.image, im1.image)]
+        scales = [(big.shape[1] / s.shape[1], big.shape[0] / s.shape[0])
+                  for big, s in zip((im0.image, im1.image), small, strict=True)]
         full = _stack([im0.image], [im1.image], self.device)
         (h0, w0), (h1, w1) = im0.image.shape, im1.image.shape
         with torch.inference_mode(), autocast(self.precision, self.device):
@@ -528,6 +518,15 @@ def _own_features(out: dict, batch: dict, side: int, b: int, image: LoadedImage)
         return None
     coarse, fine = out[f"features{side}"]
     return coarse[b : b + 1], fine[b : b + 1]
+
+
+def _downscaled(image: np.ndarray, scale: float) -> np.ndarray:
+    """``(H, W)`` ``image`` with its longest side scaled by ``scale`` (at least 8 px; OpenCV's area
+    filter, :func:`affineformer.data.common.resize_image`)."""
+    from ..data.common import resize_image, resized_size
+
+    h, w = image.shape
+    return resize_image(image, resized_size(w, h, max(8, round(max(w, h) * scale)), 1))
 
 
 def _turned(image: LoadedImage, k: int) -> LoadedImage:
