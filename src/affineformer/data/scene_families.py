@@ -32,7 +32,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .synthetic import Box, Scene, cast, intrinsics, look_at, surface_normals
+from .synthetic import Box, Scene, _inside_box, cast, intrinsics, look_at, surface_normals
 
 #: Redraws of camera 1 (and of the target) before a family gives up on a large viewpoint change.
 MAX_TRIES = 40
@@ -206,17 +206,9 @@ def fam_outdoor(layout: str) -> bool:
     return layout in ("street", "plaza")
 
 
-def _inside_any(scene: Scene, c: np.ndarray, margin: float) -> bool:
-    for box in scene.boxes:
-        q = box.rotation.T @ (c - box.center)
-        if (np.abs(q) < box.half + margin).all():
-            return True
-    return False
-
-
 def _camera_ok(scene: Scene, c: np.ndarray, layout: str) -> bool:
     """Above the ground by 0.3 m, outside every object by 0.5 m and, in a room, inside its walls."""
-    if not c[1] < scene.ground - 0.3 or _inside_any(scene, c, 0.5):
+    if not c[1] < scene.ground - 0.3 or any(_inside_box(c, b, 0.5) for b in scene.boxes):
         return False
     if layout in ("room", "clutter"):
         xl, xr, zb = -scene.plane_coord[2], scene.plane_coord[3], scene.plane_coord[1]
