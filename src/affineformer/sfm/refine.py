@@ -26,10 +26,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .database import COLMAP_OFFSET  # COLMAP's pixel origin is the first pixel's corner, ours its centre
+
 #: An observation moved farther than this (pixels of the original image) keeps its position.
 MAX_SHIFT_PX = 4.0
-#: COLMAP's pixel origin is the corner of the first pixel; ours (docs/conventions.md) its centre.
-COLMAP_OFFSET = 0.5
 
 
 @dataclass
