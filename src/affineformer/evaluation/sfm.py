@@ -266,15 +266,13 @@ def run_colmap_sift(seq: Sequence, work: Path, pairs: str, mapping_threads: int 
 
 def sequential_overlap(pairs: str) -> int | None:
     """N of "sequential:N" ("sequential" = the reconstruct command's default), None for "exhaustive"."""
-    from ..sfm.pairs import DEFAULT_OVERLAP
+    from ..sfm import pairs as pair_specs
 
     if pairs == "exhaustive":
         return None
-    if pairs == "sequential":
-        return DEFAULT_OVERLAP
-    n = pairs.split(":", 1)[1] if pairs.startswith("sequential:") else ""
-    if n.isdigit() and int(n) > 0:
-        return int(n)
+    n = pair_specs.sequential_overlap(pairs)
+    if n is not None:
+        return n
     raise UserError(f"the sfm benchmark takes --pairs exhaustive, sequential or sequential:N, got {pairs!r}")
 
 

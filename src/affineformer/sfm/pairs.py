@@ -42,17 +42,26 @@ def make_pairs(names: Sequence[str], spec: str = "exhaustive") -> list[tuple[str
     names = list(names)
     if spec == "exhaustive":
         return [(names[i], names[j]) for i in range(len(names)) for j in range(i + 1, len(names))]
-    m = re.fullmatch(r"sequential(?::(\d+))?", spec)
-    if m:
-        k = int(m.group(1)) if m.group(1) else DEFAULT_OVERLAP
-        if k < 1:
-            raise UserError(f"sequential overlap must be at least 1, got {k}")
+    k = sequential_overlap(spec)
+    if k is not None:
         n = len(names)
         return [(names[i], names[j]) for i in range(n) for j in range(i + 1, min(i + 1 + k, n))]
     path = Path(spec)
     if path.is_file():
         return read_pairs_file(path, names)
     raise UserError(f"unknown --pairs {spec!r}: use exhaustive, sequential, sequential:N or a pairs file")
+
+
+def sequential_overlap(spec: str) -> int | None:
+    """N of a ``"sequential"`` / ``"sequential:N"`` spec (:data:`DEFAULT_OVERLAP` without N), None for
+    any other spec; UserError for N < 1."""
+    m = re.fullmatch(r"sequential(?::(\d+))?", spec)
+    if not m:
+        return None
+    k = int(m.group(1)) if m.group(1) else DEFAULT_OVERLAP
+    if k < 1:
+        raise UserError(f"sequential overlap must be at least 1, got {k}")
+    return k
 
 
 def read_pairs_file(path: Path, names: Sequence[str]) -> list[tuple[str, str]]:
