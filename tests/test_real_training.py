@@ -86,13 +86,20 @@ def test_focal_loss_ignores_unknown_entries():
     assert focal_loss(conf, gt, None) < focal_loss(confident_elsewhere, gt, None)
 
 
-def test_tracks_of_a_translation_give_its_flow():
+def _translation_tracks() -> tuple[dict, dict]:
+    """A 128x128 pair related by a translation (7.25, -3.5) px, and the same pair without its
+    homography, with tracks on a 3-px grid instead."""
     H = torch.tensor([[1.0, 0.0, 7.25], [0.0, 1.0, -3.5], [0.0, 0.0, 1.0]])
     batch = homography_batch(H, 128, 128)
     ys, xs = torch.meshgrid(torch.arange(0, 128, 3.0), torch.arange(0, 128, 3.0), indexing="ij")
     x0 = torch.stack([xs.flatten(), ys.flatten()], -1)
     x1, ok = warp_points(batch, x0, torch.zeros(len(x0), dtype=torch.long))
-    sparse = flow_ground_truth(_as_tracks(batch, x0[ok], x1[ok]), (16, 16), (16, 16))
+    return batch, _as_tracks(batch, x0[ok], x1[ok])
+
+
+def test_tracks_of_a_translation_give_its_flow():
+    batch, tracks = _translation_tracks()
+    sparse = flow_ground_truth(tracks, (16, 16), (16, 16))
     dense = flow_ground_truth(batch, (16, 16), (16, 16))
     for k in (0, 1):
         v = sparse[f"valid{k}"]
@@ -101,12 +108,7 @@ def test_tracks_of_a_translation_give_its_flow():
 
 
 def test_track_flow_off_leaves_no_flow_target():
-    H = torch.tensor([[1.0, 0.0, 7.25], [0.0, 1.0, -3.5], [0.0, 0.0, 1.0]])
-    batch = homography_batch(H, 128, 128)
-    ys, xs = torch.meshgrid(torch.arange(0, 128, 3.0), torch.arange(0, 128, 3.0), indexing="ij")
-    x0 = torch.stack([xs.flatten(), ys.flatten()], -1)
-    x1, ok = warp_points(batch, x0, torch.zeros(len(x0), dtype=torch.long))
-    tracks = _as_tracks(batch, x0[ok], x1[ok])
+    _, tracks = _translation_tracks()
     on = flow_ground_truth({**tracks, "track_flow": torch.tensor([True])}, (16, 16), (16, 16))
     off = flow_ground_truth({**tracks, "track_flow": torch.tensor([False])}, (16, 16), (16, 16))
     plain = flow_ground_truth(tracks, (16, 16), (16, 16))

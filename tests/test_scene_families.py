@@ -12,9 +12,9 @@ import torch
 
 from affineformer.data import build_dataset
 from affineformer.data import scene_families as sf
-from affineformer.data.synthetic import Box, Scene, cast_pixels, render_pair
+from affineformer.data.synthetic import Box, Scene, render_pair
 from affineformer.errors import UserError
-from test_synthetic import _grid, _project
+from test_synthetic import check_depth_and_pose
 
 NEW_FAMILIES = ("clutter", "street", "plaza")
 
@@ -29,26 +29,10 @@ def test_depth_and_pose_are_exact_in_every_family(name):
     """A view-0 pixel moved by depth, K and pose lands on the same surface point (surface id and
     surface coordinates) in view 1, or something nearer hides it there; the sky has no depth."""
     pair = render_pair(4, 1, width=160, height=120, difficulty=0.7, debug=True, family=name)
-    scene, d0 = pair["scene"], pair["depth0"].double().numpy()
-    h, w = d0.shape
-    pts = _grid(h, w, 2)
-    c0 = cast_pixels(scene, pair["K0"].double().numpy(), pair["T0"], pts)
-    # relative: K is stored in float32, and the far ground at grazing angles reaches kilometres
-    stored = d0[pts[:, 1].astype(int), pts[:, 0].astype(int)]
-    assert (np.abs(c0["depth"] - stored) <= 1e-5 * c0["depth"]).all()
+    # relative tolerances: K is stored in float32, and the far ground at grazing angles reaches kilometres
+    c0, visible, _, _, _ = check_depth_and_pose(pair, depth_abs=0.0, depth_rel=1e-5, uv_rel=1e-5)
     assert ((c0["surface"] < 0) == (c0["depth"] == 0)).all()
-    q, z1 = _project(pair, pts, c0["depth"])
-    inside = (c0["depth"] > 0) & (z1 > 0) & (q[:, 0] > -0.5) & (q[:, 0] < w - 0.5) & (q[:, 1] > -0.5)
-    inside &= q[:, 1] < h - 0.5
-    c1 = cast_pixels(scene, pair["K1"].double().numpy(), pair["T1"], q[inside])
-    z = z1[inside]
-    visible = np.abs(c1["depth"] - z) < 1e-4 * z
-    occluded = c1["depth"] < z * (1 - 1e-4)
-    assert (visible | occluded).all()
     assert visible.sum() > 300
-    assert (c1["surface"][visible] == c0["surface"][inside][visible]).all()
-    err = np.abs(c1["uv"][visible] - c0["uv"][inside][visible]).max(axis=1)
-    assert (err < 1e-3 + 1e-5 * z[visible]).all()  # metres on the surface (float32 K: relative far away)
 
 
 def test_lambert_shade_known_answers():

@@ -58,14 +58,22 @@ def test_sample_dict_follows_conventions(pair):
     assert s["dataset_name"] == "synthetic" and len(s["pair_names"]) == 2
 
 
-def test_depth_and_pose_are_exact(pair):
-    """A view-0 pixel moved by depth, K and pose lands on the same surface point in view 1, unless
-    something nearer hides it there (occlusion)."""
+def check_depth_and_pose(pair: dict, depth_abs: float, depth_rel: float, uv_rel: float):
+    """Exact ray casts against ``pair``'s depth and pose (a ``render_pair(..., debug=True)`` sample):
+    every second pixel of view 0 has its stored depth (closer than ``depth_abs + depth_rel * depth``;
+    0 where nothing is hit), and,
+    moved by depth, K and pose into view 1, lands on the same surface point there (surface id, and
+    surface coordinates within ``1e-3 + uv_rel * depth`` metres) unless something nearer hides it.
+    Returns the view-0 casts, the visible and occluded masks (over the points inside view 1) and the
+    view-1 casts, for further checks."""
     scene, d0 = pair["scene"], pair["depth0"].double().numpy()
     h, w = d0.shape
     pts = _grid(h, w, 2)
     c0 = cast_pixels(scene, pair["K0"].double().numpy(), pair["T0"], pts)
-    assert np.abs(c0["depth"] - d0[pts[:, 1].astype(int), pts[:, 0].astype(int)]).max() < 1e-5
+    stored = d0[pts[:, 1].astype(int), pts[:, 0].astype(int)]
+    hit = c0["depth"] > 0
+    assert (stored[~hit] == 0).all()  # nothing hit: no depth
+    assert (np.abs(c0["depth"] - stored)[hit] < depth_abs + depth_rel * c0["depth"][hit]).all()
     q, z1 = _project(pair, pts, c0["depth"])
     inside = (c0["depth"] > 0) & (z1 > 0) & (q[:, 0] > -0.5) & (q[:, 0] < w - 0.5) & (q[:, 1] > -0.5)
     inside &= q[:, 1] < h - 0.5
@@ -74,10 +82,18 @@ def test_depth_and_pose_are_exact(pair):
     visible = np.abs(c1["depth"] - z) < 1e-4 * z
     occluded = c1["depth"] < z * (1 - 1e-4)
     assert (visible | occluded).all()  # never "behind" the surface: depth is exact
-    assert visible.sum() > 5000 and occluded.sum() > 50
     s0, uv0 = c0["surface"][inside], c0["uv"][inside]
     assert (c1["surface"][visible] == s0[visible]).all()
-    assert np.abs(c1["uv"][visible] - uv0[visible]).max() < 1e-3  # metres on the surface
+    err = np.abs(c1["uv"][visible] - uv0[visible]).max(axis=1)
+    assert (err < 1e-3 + uv_rel * z[visible]).all()  # metres on the surface
+    return c0, visible, occluded, c1, s0
+
+
+def test_depth_and_pose_are_exact(pair):
+    """A view-0 pixel moved by depth, K and pose lands on the same surface point in view 1, unless
+    something nearer hides it there (occlusion)."""
+    _, visible, occluded, c1, s0 = check_depth_and_pose(pair, depth_abs=1e-5, depth_rel=0.0, uv_rel=0.0)
+    assert visible.sum() > 5000 and occluded.sum() > 50
     assert (c1["surface"][occluded] != s0[occluded]).all()
 
 
