@@ -15,11 +15,12 @@ from .losses import LossConfig, total_loss
 from .schedule import WarmupMultiStep
 from .supervision import (
     coarse_ground_truth,
-    epipolar_line_distance,
+    epipolar_lines,
     fine_ground_truth,
     fine_offsets,
     flow_ground_truth,
     has_tracks,
+    line_distance,
 )
 
 
@@ -131,9 +132,9 @@ class AffineFormerModule(L.LightningModule):
             keep = torch.randperm(pred["b_ids"].numel(), device=b.device)[: cfg.fine_max_matches]
             pb, pi, pj = (pred[k][keep] for k in ("b_ids", "i_ids", "j_ids"))
             ref_p = self.model.refine(feats, pb, pi, pj)
-            near = epipolar_line_distance(ref_p["keypoints0"], ref_p["center1"], pb, batch) < radius
-            fine["epi_distance"] = epipolar_line_distance(ref_p["keypoints0"], ref_p["keypoints1"], pb, batch)
-            fine["epi_valid"] = near
+            lines = epipolar_lines(ref_p["keypoints0"], pb, batch)  # once for both distances
+            fine["epi_distance"] = line_distance(lines, ref_p["keypoints1"])
+            fine["epi_valid"] = line_distance(lines, ref_p["center1"]) < radius
         return fine
 
     def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:

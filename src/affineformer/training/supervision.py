@@ -424,13 +424,24 @@ def fine_offsets(
 def epipolar_line_distance(
     pts0: torch.Tensor, pts1: torch.Tensor, b_ids: torch.Tensor, batch: dict
 ) -> torch.Tensor:
-    """Distance in pixels ``(K,)`` of each ``pts1`` from the epipolar line of ``pts0`` in image 1.
+    """Distance in pixels ``(K,)`` of each ``pts1`` from the epipolar line of ``pts0`` in image 1
+    (:func:`epipolar_lines`, :func:`line_distance`). Only ``pts1`` moves when the refiner moves a
+    match, so this one-sided distance is its residual."""
+    return line_distance(epipolar_lines(pts0, b_ids, batch), pts1)
 
+
+def line_distance(line: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
+    """Distance in pixels ``(K,)`` of points ``(K, 2)`` from lines ``(K, 3)``: ``|x^T l| / ||l_{1:2}||``
+    (fp32 under autocast)."""
+    with no_autocast(pts.device):
+        x = torch.cat([pts.float(), torch.ones_like(pts[:, :1]).float()], -1)
+        return (x * line).sum(-1).abs() / line[:, :2].norm(dim=-1).clamp(min=1e-12)
+
+
+def epipolar_lines(pts0: torch.Tensor, b_ids: torch.Tensor, batch: dict) -> torch.Tensor:
+    """Epipolar lines ``l = F x0`` ``(K, 3)`` in image 1 of ``pts0`` ``(K, 2)`` of image 0, with
     ``F = K1^-T [t]_x R K0^-1`` from the batch's ``K0``, ``K1`` ``(B, 3, 3)`` and ``T_0to1``
-    ``(B, 4, 4)``; the line of ``x0`` is ``l = F x0`` and the distance ``|x1^T l| / ||l_{1:2}||``. Only
-    ``pts1`` moves when the refiner moves a match, so this one-sided distance is its residual.
-    Computed in fp32 under autocast.
-    """
+    ``(B, 4, 4)`` of each point's pair ``b_ids``. Computed in fp32 under autocast."""
     with no_autocast(pts0.device):
         T = batch["T_0to1"].float()[b_ids]
         R, t = T[:, :3, :3], T[:, :3, 3]
@@ -444,6 +455,4 @@ def epipolar_line_distance(
         K1invT = torch.linalg.inv(batch["K1"].float())[b_ids].transpose(1, 2)
         F = K1invT @ tx @ R @ K0inv
         x0 = torch.cat([pts0.float(), torch.ones_like(pts0[:, :1]).float()], -1)
-        x1 = torch.cat([pts1.float(), torch.ones_like(pts1[:, :1]).float()], -1)
-        line = (F @ x0[..., None])[..., 0]
-        return (x1 * line).sum(-1).abs() / line[:, :2].norm(dim=-1).clamp(min=1e-12)
+        return (F @ x0[..., None])[..., 0]
