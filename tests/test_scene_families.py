@@ -77,6 +77,15 @@ def test_difficulty_reaches_sixty_degrees(name):
 
 
 def test_room_family_is_the_original_stream():
+    """Pair 0 of the validation stream 777 renders byte for byte as it did before the families
+    existed (SHA-1 of its images, depths and pose, recorded with the renderer of commit 01fedf8), and
+    ``family="room"`` is that stream."""
+    import hashlib
+
+    s = render_pair(777, 0, 160, 120, 0.3)
+    keys = ("image0", "image1", "depth0", "depth1", "T_0to1")
+    parts = [np.ascontiguousarray(s[k].numpy()).tobytes() for k in keys]
+    assert hashlib.sha1(b"".join(parts)).hexdigest() == "2876beb06a48de7cb90bba6acb16ef31d896e7f3"
     a = render_pair(11, 4, width=80, height=64)
     b = render_pair(11, 4, width=80, height=64, family="room")
     for k in ("image0", "image1", "depth0", "T_0to1"):

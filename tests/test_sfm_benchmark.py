@@ -93,6 +93,24 @@ def test_colmap_sift_reconstructs_a_rendered_sequence(tmp_path):
     assert summary["median_rot"] < 2.0 and summary["auc@20"] > 50.0
 
 
+def test_sift_pipeline_on_one_thread_is_repeatable(tmp_path):
+    """docs/design.md "SfM benchmark": with every COLMAP stage on one thread, the SIFT pipeline twice
+    on the same 8 frames gives the same poses to the last bit."""
+    from affineformer.data.real.pseudo_gt import sift_reconstruction
+
+    seq = sfm.render_sequence("room", tmp_path / "cache", n_frames=8, size=(256, 192))
+    first, second = (
+        sfm.reconstruction_poses(sift_reconstruction(
+            seq.frames, tmp_path / run, list(seq.names), matching="sequential", overlap=3,
+            quadratic_overlap=False, num_threads=1,
+        ))[0]
+        for run in ("a", "b")
+    )
+    assert len(first) >= 6 and first.keys() == second.keys()
+    for name in first:
+        np.testing.assert_array_equal(first[name], second[name])
+
+
 def test_eval_sfm_errors_are_one_line(tmp_path, capsys):
     assert main(["eval", "sfm", "--size", "64by48", "--cache-dir", str(tmp_path)]) == 2
     assert main(["eval", "sfm", "--methods", "sift", "--cache-dir", str(tmp_path)]) == 2

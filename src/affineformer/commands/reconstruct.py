@@ -63,7 +63,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_matcher_arguments(p)
     p.add_argument(
         "--colmap-threads", type=int, default=-1, metavar="N",
-        help="threads of COLMAP's mapping (default -1: all; a fixed count makes runs repeatable)",
+        help="threads of COLMAP's mapping (default -1: all)",
     )
     p.add_argument(
         "--refine-tracks", type=int, default=0, metavar="ROUNDS",

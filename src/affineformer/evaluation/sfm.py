@@ -41,9 +41,9 @@ SFM_SIZE = (640, 480)
 SFM_METHODS = ("affineformer", "affineformer-refined", "colmap-sift")
 #: ``reconstruct`` options of each affineformer method (beyond the pairs and the camera mode).
 AFFINEFORMER_OPTIONS = {"affineformer": [], "affineformer-refined": ["--refine-tracks", "1"]}
-#: COLMAP threads of every method's mapping: one, so that a run is repeatable (COLMAP is deterministic
-#: for a seed only at a fixed thread count; on 8-frame sequences two multithreaded runs differed by up
-#: to 50 AUC@5 points).
+#: COLMAP threads of every method's mapping: one, which narrows the spread between runs (on 8-frame
+#: sequences two fully multithreaded runs differed by up to 50 AUC@5 points) but does not remove it;
+#: only every COLMAP stage on one thread repeats exactly (docs/design.md "SfM benchmark").
 MAPPING_THREADS = 1
 AUC_THRESHOLDS = (5.0, 10.0, 20.0)
 #: Statistics of a method that returned no model.

@@ -130,8 +130,7 @@ def run_mapping(
     """Incremental mapping; models are written to ``output_dir/0``, ``1``, ... (largest first).
 
     ``min_model_size`` defaults to ``min(10, number of images)`` so that small scenes still count.
-    ``num_threads``: COLMAP's threads (-1: all); the mapping is repeatable for a seed only at a fixed
-    thread count.
+    ``num_threads``: COLMAP's threads (-1: all).
     """
     pycolmap = import_pycolmap()
     database_path, output_dir = Path(database_path), Path(output_dir)
