@@ -19,7 +19,7 @@ import sys
 from .errors import UserError
 
 #: Sub-command modules, in the order they appear in ``--help``.
-COMMAND_MODULES = ("match", "reconstruct", "train", "eval", "bench")
+COMMAND_MODULES = ("match", "reconstruct", "train", "eval", "bench", "export")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -17,6 +17,9 @@ the bundled sample pair, resized).
 A name ending in ``@bf16`` or ``@fp16`` runs that model under autocast to that dtype (AffineFormer keeps
 its geometry in fp32, docs/design.md "Mixed precision"); kornia's LoFTR under the same autocast is the
 like-for-like baseline. ``--precisions fp32,bf16`` adds every model in every listed precision.
+``@onnxruntime`` runs an AffineFormer model as its exported fp32 ONNX graph in ONNX Runtime
+(:mod:`affineformer.inference.onnx_backend`; exported once to the cache folder); the baselines have
+no such row. Its multiply-adds are counted on the torch network it was exported from.
 
 Run: ``python benchmarks/cost.py`` or ``affineformer bench cost``.
 """
@@ -63,11 +66,35 @@ class ShippedMatcher(torch.nn.Module):
         super().__init__()
         from affineformer.inference.matcher import Matcher
 
-        self.matcher = Matcher(variant, weights="default", device="cpu", max_size=0, precision=precision)
+        backend = {"precision": precision} if precision not in RUNTIMES else {"backend": precision}
+        self.matcher = Matcher(variant, weights="default", device="cpu", max_size=0, **backend)
         self.network = self.matcher.model  # registered, so that parameters() counts it
 
     def forward(self, batch: dict):
         return self.matcher.match(batch["image0"], batch["image1"])
+
+
+#: ``model@RUNTIME``: the model in another runtime than PyTorch.
+RUNTIMES = ("onnxruntime",)
+
+
+class OnnxRuntimeNetwork(torch.nn.Module):
+    """``variant``'s network (random weights, the paper's settings) exported to ONNX and run by ONNX
+    Runtime; ``flops_model`` (registered, so ``parameters()`` counts it) is the torch network it was
+    exported from."""
+
+    def __init__(self, variant: str) -> None:
+        super().__init__()
+        from affineformer.inference.matcher import INIT_SEED
+        from affineformer.inference.onnx_backend import OnnxNetwork, cached_export
+        from affineformer.weights import build_model
+
+        torch.manual_seed(INIT_SEED)
+        self.flops_model = build_model(variant, weights=None).fold_batchnorm()
+        self.network = OnnxNetwork(cached_export(variant, None))
+
+    def forward(self, batch: dict):
+        return self.network(batch)
 
 
 class Autocast(torch.nn.Module):
@@ -90,8 +117,9 @@ def split_precision(name: str) -> tuple[str, str]:
 
     base, _, precision = name.partition("@")
     precision = precision or "fp32"
-    if precision not in PRECISIONS or precision == "auto":
-        raise UserError(f"unknown precision {precision!r} in model {name!r}: use @fp32, @bf16 or @fp16")
+    if (precision not in PRECISIONS and precision not in RUNTIMES) or precision == "auto":
+        raise UserError(f"unknown precision {precision!r} in model {name!r}: use @fp32, @bf16, @fp16 "
+                        "or @onnxruntime")
     return base, precision
 
 
@@ -103,6 +131,8 @@ def make_model(name: str) -> torch.nn.Module:
 
     base, precision = split_precision(name)
     if base in BASELINES:
+        if precision in RUNTIMES:
+            raise UserError(f"{base} has no {precision} row: only AffineFormer models are exported")
         from kornia.feature import LoFTR
 
         model = LoFTR(pretrained=None).eval()
@@ -115,6 +145,8 @@ def make_model(name: str) -> torch.nn.Module:
                         f"or one of {', '.join(BASELINES)}, optionally with @bf16 or @fp16")
     if base.endswith(SHIPPED):  # the matcher layer applies the precision itself, as for a user
         return ShippedMatcher(parts[1], precision).eval()
+    if precision in RUNTIMES:
+        return OnnxRuntimeNetwork(parts[1]).eval()
     from affineformer.weights import build_model
 
     # the network as the Matcher deploys it: BatchNorm folded into the convolutions
@@ -145,6 +177,7 @@ def make_batch(h: int, w: int, seed: int = 0, images: str = "noise") -> dict:
 def count_gmacs(model: torch.nn.Module, h: int, w: int, images: str = "noise") -> float:
     from torch.utils.flop_counter import FlopCounterMode
 
+    model = getattr(model, "flops_model", model)  # another runtime: the torch network it runs
     with torch.inference_mode(), FlopCounterMode(display=False) as counter:
         model(make_batch(h, w, images=images))
     return counter.get_total_flops() / 2e9
@@ -244,7 +277,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--images", default="noise", choices=IMAGES,
                     help="input pair: uniform noise, or the bundled sample pair resized")
     ap.add_argument("--precisions", default="fp32",
-                    help="comma-separated: run every model of --models in each (fp32, bf16, fp16)")
+                    help="comma-separated: run every model of --models in each "
+                    "(fp32, bf16, fp16, onnxruntime)")
     args = ap.parse_args(argv)
 
     def hw(s: str) -> tuple[int, int]:
@@ -256,7 +290,12 @@ def main(argv: list[str] | None = None) -> int:
         precisions = [p.strip() for p in args.precisions.split(",")]
         for p in precisions:
             split_precision(f"x@{p}")  # one-line error for an unknown precision
-        names = [n if p == "fp32" else f"{n}@{p}" for p in precisions for n in names]
+        names = [
+            n if p == "fp32" else f"{n}@{p}"
+            for p in precisions
+            for n in names
+            if not (p in RUNTIMES and n in BASELINES)  # the baselines are not exported
+        ]
         rows = run(
             names,
             args.repeats,

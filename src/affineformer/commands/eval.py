@@ -42,6 +42,8 @@ Benchmarks:
               the photos in --data-root when given; 300 pairs, --max-pairs defaults to 24
   synthetic-rotated  the same with any rotation (uniform over 360 deg), its own seed; AffineFormer
               handles it with --rotation search
+  synthetic-zoom  close/far pairs (x3-x4 zoom in or out), its own seed; AffineFormer handles it with
+              --scale search
   hpatches    --data-root: folder of the sequences <seq>/1.ppm..6.ppm, H_1_2..H_1_6
 
 Examples:
@@ -78,6 +80,10 @@ def _add_common(p: argparse.ArgumentParser, benchmarks: tuple[str, ...]) -> None
     p.add_argument(
         "--rotation", choices=("none", "search"), default="none",
         help="AffineFormer: also try image 1 turned by 90/180/270 degrees (default none)",
+    )
+    p.add_argument(
+        "--scale", choices=("none", "search"), default="none",
+        help="AffineFormer: also try either image reduced to 1/2 and 0.3 (default none)",
     )
     add_precision_argument(p)
     p.add_argument(
@@ -278,6 +284,7 @@ def run(args: argparse.Namespace) -> int:
         "min_confidence": args.min_confidence,
         "min_verified": args.min_verified,
         "rotation": args.rotation,
+        "scale": args.scale,
         "loftr_weights": args.loftr_weights,
         "max_keypoints": args.max_keypoints,
         "device": args.device,
@@ -291,6 +298,7 @@ def run(args: argparse.Namespace) -> int:
         "weights": args.weights,
         "prewarp": args.prewarp,
         "rotation": args.rotation,
+        "scale": args.scale,
         "threshold": args.threshold,
         "min_confidence": args.min_confidence,
         "precision": next((m.matcher.precision for m in methods if hasattr(m, "matcher")), args.precision),

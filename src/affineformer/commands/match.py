@@ -93,6 +93,26 @@ def add_matcher_arguments(p: argparse.ArgumentParser) -> None:
         "(default: the weights' validated value, none without one; docs/design.md)",
     )
     p.add_argument(
+        "--scale",
+        choices=("none", "search"),
+        default="none",
+        help="search: also match with either image reduced to 1/2 and 0.3 and use the candidate that "
+        "verifies best as the first pass (4 passes more; for close/far pairs beyond a x2 zoom; default none)",
+    )
+    p.add_argument(
+        "--backend",
+        choices=("torch", "onnxruntime"),
+        default="torch",
+        help="run the network in PyTorch (default) or as an exported ONNX graph in ONNX Runtime (fp32; "
+        "needs the onnx extra)",
+    )
+    p.add_argument(
+        "--onnx",
+        metavar="FILE",
+        help="the exported graph for --backend onnxruntime ('affineformer export onnx'; default: "
+        "export --variant / --weights once to the cache)",
+    )
+    p.add_argument(
         "--rotation",
         choices=("none", "search"),
         default="none",
@@ -136,6 +156,9 @@ def build_matcher(args: argparse.Namespace):
             min_confidence=getattr(args, "min_confidence", 0.0),
             min_verified=getattr(args, "min_verified", None),
             rotation=getattr(args, "rotation", "none"),
+            scale=getattr(args, "scale", "none"),
+            backend=getattr(args, "backend", "torch"),
+            onnx=getattr(args, "onnx", None),
         )
     for w in caught:
         print(f"warning: {str(w.message).splitlines()[0]}", file=sys.stderr)
@@ -178,6 +201,7 @@ def run(args: argparse.Namespace) -> int:
             plot_matches(images[0], images[1], result, args.plot)
         if args.plot_affine:
             plot_affine(images[0], images[1], result, args.plot_affine)
-    where = f"{matcher.device.type} ({matcher.precision})"
+    backend = "" if matcher.backend == "torch" else ", onnxruntime"
+    where = f"{matcher.device.type} ({matcher.precision}{backend})"
     print(f"{result.summary()} in {elapsed:.2f} s on {where} -> {args.output}")
     return 0

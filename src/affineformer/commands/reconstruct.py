@@ -92,6 +92,8 @@ def run(args: argparse.Namespace) -> int:
         args.min_verified = 0
     if args.refine_tracks < 0:
         raise UserError(f"--refine-tracks must be at least 0, got {args.refine_tracks}")
+    if args.refine_tracks > 0 and args.backend != "torch":
+        raise UserError("--refine-tracks reads the network's fine features: use --backend torch")
     if args.quantum <= 0:
         raise UserError(f"--quantum must be positive, got {args.quantum}")
     if args.min_matches < 1:
@@ -218,6 +220,8 @@ def matcher_settings(args: argparse.Namespace) -> str:
             "min_confidence": getattr(args, "min_confidence", 0.0),
             "min_verified": getattr(args, "min_verified", None),
             "rotation": getattr(args, "rotation", "none"),
+            "scale": getattr(args, "scale", "none"),
+            "backend": getattr(args, "backend", "torch"),
             "precision": resolve_precision(args.precision, resolve_device(args.device)),
         },
         sort_keys=True,

@@ -29,7 +29,7 @@ import numpy as np
 from ..errors import UserError
 
 POSE_BENCHMARKS = ("real", "megadepth-1500", "scannet-1500", "synthetic", "synthetic-plaza")
-HOMOGRAPHY_BENCHMARKS = ("hpatches", "synthetic", "synthetic-rotated")
+HOMOGRAPHY_BENCHMARKS = ("hpatches", "synthetic", "synthetic-rotated", "synthetic-zoom")
 
 
 @dataclass
@@ -177,6 +177,12 @@ def build_benchmark(
 
             return SyntheticHomography(
                 seed=ROTATED_HOMOGRAPHY_SEED, data_root=data_root, max_pairs=max_pairs, rotated=True
+            )
+        if name == "synthetic-zoom":
+            from .synthetic import ZOOM_HOMOGRAPHY_SEED
+
+            return SyntheticHomography(
+                seed=ZOOM_HOMOGRAPHY_SEED, data_root=data_root, max_pairs=max_pairs, zoom=True
             )
         raise UserError(
             f"unknown homography benchmark {name!r}; expected one of {', '.join(HOMOGRAPHY_BENCHMARKS)}"

@@ -8,6 +8,8 @@
   viewpoint changes up to 60 degrees, relighting, camera roll), which training never renders.
 - ``synthetic-rotated`` (homography): the same with the rotation drawn uniformly over 360 degrees
   (issue 20), its own seed.
+- ``synthetic-zoom`` (homography): close/far pairs, a zoom of x3-x4 in (even pairs) or out (odd
+  pairs), rotation and perspective graded as usual (issue 20), its own seed.
 - ``synthetic`` (homography): collages of held-out procedural textures (or the photos of
   ``data_root`` when given) warped by graded random homographies, with photometric changes.
 """
@@ -26,6 +28,9 @@ SYNTHETIC_POSE_SEED = 150_001
 SYNTHETIC_HOMOGRAPHY_SEED = 150_002
 PLAZA_POSE_SEED = 150_003
 ROTATED_HOMOGRAPHY_SEED = 150_005
+ZOOM_HOMOGRAPHY_SEED = 150_006
+#: Zoom range of ``synthetic-zoom`` (image 1 shows a 1/3-1/4 wide part of image 0, or the reverse).
+ZOOM_RANGE = (3.0, 4.0)
 SYNTHETIC_POSE_PAIRS = 300
 SYNTHETIC_HOMOGRAPHY_PAIRS = 300
 SYNTHETIC_SIZE = (512, 384)  # (W, H), multiples of 32
@@ -232,11 +237,16 @@ class SyntheticHomography(Benchmark):
         data_root: str | Path | None = None,
         max_pairs: int | None = None,
         rotated: bool = False,
+        zoom: bool = False,
     ) -> None:
         self.seed, self.size = int(seed), (int(size[0]), int(size[1]))
-        self.rotated = bool(rotated)
+        self.rotated, self.zoom = bool(rotated), bool(zoom)
+        if self.rotated and self.zoom:
+            raise UserError("a synthetic homography split is rotated or zoomed, not both")
         if self.rotated:
             self.name = "synthetic-rotated"
+        if self.zoom:
+            self.name = "synthetic-zoom"
         self.difficulty = synthetic_difficulties(num_pairs)
         self.files: list[Path] | None = None
         if data_root is not None:
@@ -259,6 +269,10 @@ class SyntheticHomography(Benchmark):
         kwargs = graded_homography_kwargs(d)
         if self.rotated:
             kwargs["max_angle"] = 180.0  # any rotation; scale and perspective stay graded
+        if self.zoom:  # x3-x4 in on even pairs, out on odd ones; the smaller view stays inside the larger
+            lo, hi = ZOOM_RANGE
+            kwargs.update(scale=(lo, hi) if key % 2 == 0 else (1.0 / hi, 1.0 / lo), min_overlap=0.05)
+            kwargs["max_translation"] = min(kwargs["max_translation"], 0.1)
         part = make_homography_pair(
             src,
             rng,

@@ -37,6 +37,8 @@ PAD_MULTIPLE = 32
 GEOMETRIES = ("homography", "fundamental", "essential")
 #: ``Matcher(rotation=...)``: "none", or "search" (:mod:`affineformer.inference.rotation`).
 ROTATION_MODES = ("none", "search")
+#: ``Matcher(scale=...)``: "none", or "search" (:mod:`affineformer.inference.scale`).
+SCALE_MODES = ("none", "search")
 #: Default RANSAC thresholds in original-image pixels.
 DEFAULT_RANSAC_THRESHOLD = {"homography": 3.0, "fundamental": 1.0, "essential": 1.0}
 #: RANSAC confidence and iteration cap of :meth:`Matcher.match`'s ``geometry``.
@@ -174,6 +176,15 @@ class Matcher:
         first_pass_scale: with a prewarp, run the first pass (whose job is the global transform) on
             the pair downscaled by this factor in (0, 1]; pairs that are not warped then get a
             full-resolution single pass (docs/design.md "A first pass at reduced resolution").
+        scale: "none", or "search": also match the pair with image 0 or image 1 reduced to 1/2 and 0.3,
+            and use the candidate that verifies best as the first pass (:mod:`affineformer.inference.scale`;
+            for close/far pairs beyond the x2 zoom the network handles).
+        backend: "torch", or "onnxruntime": the network runs as an exported ONNX graph in ONNX Runtime
+            (fp32; :mod:`affineformer.inference.onnx_backend`), with the same resizing, prewarp, rotation
+            search, calibration and output. ``onnx``: the exported file (``affineformer export onnx``);
+            its metadata supplies the variant's config and the weights' inference defaults, so
+            ``variant`` and ``weights`` are not used. Without ``onnx`` the chosen ``variant`` /
+            ``weights`` are exported once to the cache folder.
     """
 
     def __init__(
@@ -190,11 +201,14 @@ class Matcher:
         first_pass_scale: float = 1.0,
         feature_cache: int = 0,
         rotation: str = "none",
+        scale: str = "none",
+        backend: str = "torch",
+        onnx: str | os.PathLike | None = None,
     ) -> None:
         import torch
 
         from ..runtime import resolve_device, resolve_precision
-        from ..weights import build_model, matcher_defaults, resolve_weights
+        from ..weights import MATCHER_INFERENCE_FIELDS, build_model, matcher_defaults, resolve_weights
 
         if max_size is not None and max_size != 0 and max_size < 8:
             raise UserError(f"max_size must be 0 (no resizing) or at least 8 px, got {max_size}")
@@ -204,19 +218,43 @@ class Matcher:
             raise UserError(f"first_pass_scale must lie in (0, 1], got {first_pass_scale}")
         if not 0.0 <= float(min_confidence) <= 1.0:
             raise UserError(f"min_confidence must lie in [0, 1], got {min_confidence}")
+        from .onnx_backend import BACKENDS
+
+        if backend not in BACKENDS:
+            raise UserError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+        if onnx is not None and backend != "onnxruntime":
+            raise UserError("an ONNX file is run with backend='onnxruntime' (--backend onnxruntime)")
         # the threshold's range is checked with the other network options (ModelConfig.replace)
         self.device = resolve_device(device)
-        self.precision = resolve_precision(precision, self.device)
+        self.backend = backend
         self.max_size = max_size
-        overrides = {} if threshold is None else {"match_threshold": float(threshold)}
-        path = resolve_weights(variant, weights)  # warns once when "default" names no shipped file
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(INIT_SEED)
-            model = build_model(variant=variant, weights=path, **overrides)
-        # BatchNorm folded into the convolutions: the same function, fewer passes (inference only)
-        self.model = model.eval().fold_batchnorm().to(self.device)
+        if backend == "onnxruntime":
+            from .onnx_backend import OnnxNetwork, cached_export, require_onnx
+
+            require_onnx("runtime")
+            if self.device.type not in ("cpu", "cuda"):
+                raise UserError(f"the ONNX Runtime backend runs on cpu or cuda, not {self.device.type}")
+            if precision not in ("auto", "fp32"):
+                raise UserError(f"the ONNX Runtime backend runs the fp32 graph, not {precision}")
+            self.precision = "fp32"
+            source = onnx if onnx is not None else cached_export(variant, weights)
+            network = OnnxNetwork(source, device=self.device)
+            if threshold is not None:
+                network.with_threshold(threshold)
+            self.model = network
+            variant = network.variant
+            defaults = {k: v for k, v in network.inference_defaults.items() if k in MATCHER_INFERENCE_FIELDS}
+        else:
+            self.precision = resolve_precision(precision, self.device)
+            overrides = {} if threshold is None else {"match_threshold": float(threshold)}
+            path = resolve_weights(variant, weights)  # warns once when "default" names no shipped file
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(INIT_SEED)
+                model = build_model(variant=variant, weights=path, **overrides)
+            # BatchNorm folded into the convolutions: the same function, fewer passes (inference only)
+            self.model = model.eval().fold_batchnorm().to(self.device)
+            defaults = matcher_defaults(path)
         #: the two-pass strategy: the caller's mode, else the weights' validated one, else "none"
-        defaults = matcher_defaults(path)
         self.prewarp = prewarp or defaults.get("prewarp", "none")
         #: knots of the weights' confidence calibration (None: the network's score is returned as is)
         self.calibration = defaults.get("confidence_calibration")
@@ -230,6 +268,9 @@ class Matcher:
         if rotation not in ROTATION_MODES:
             raise UserError(f"rotation must be one of {', '.join(ROTATION_MODES)}, got {rotation!r}")
         self.rotation = rotation
+        if scale not in SCALE_MODES:
+            raise UserError(f"scale must be one of {', '.join(SCALE_MODES)}, got {scale!r}")
+        self.scale = scale
         if int(feature_cache) < 0:
             raise UserError(f"feature_cache must be at least 0, got {feature_cache}")
         self.feature_cache = int(feature_cache)
@@ -319,25 +360,33 @@ class Matcher:
         loaded = [(get(a), get(b)) for a, b in pairs]
         turns = [self._best_turn(a, b) if self.rotation == "search" else 0 for a, b in loaded]
         loaded = [(a, _turned(b, k)) for (a, b), k in zip(loaded, turns, strict=True)]
+        same = (1.0, 1.0)
+        scales = [self._best_scales(a, b) if self.scale == "search" else same for a, b in loaded]
+        results: list[MatchResult | None] = [None] * len(loaded)
+
+        def finish(k: int, res: MatchResult) -> None:
+            if turns[k]:
+                res = _unturned(res, turns[k])
+            if geometry is not None:
+                res.geometry = geometry
+                res.matrix, res.inliers, res.rotation, res.translation = estimate_geometry(
+                    res.keypoints0, res.keypoints1, geometry, K0, K1, ransac_threshold
+                )
+            results[k] = res
+
         groups: dict[tuple[int, ...], list[int]] = {}
         for k, (a, b) in enumerate(loaded):
+            if scales[k] != same:  # a close/far pair: its first pass is the reduced one that won
+                finish(k, self._match_small_first(a, b, scales[k], keep_first=True))
+                continue
             groups.setdefault(_padded_key(a) + _padded_key(b), []).append(k)
-
-        results: list[MatchResult | None] = [None] * len(loaded)
         for indexes in groups.values():
             for start in range(0, len(indexes), batch_size):
                 chunk = indexes[start : start + batch_size]
                 for k, res in zip(
                     chunk, self._forward([loaded[k] for k in chunk], return_intermediates), strict=True
                 ):
-                    if turns[k]:
-                        res = _unturned(res, turns[k])
-                    if geometry is not None:
-                        res.geometry = geometry
-                        res.matrix, res.inliers, res.rotation, res.translation = estimate_geometry(
-                            res.keypoints0, res.keypoints1, geometry, K0, K1, ransac_threshold
-                        )
-                    results[k] = res
+                    finish(k, res)
         return [r for r in results if r is not None]
 
     def _forward(
@@ -409,6 +458,26 @@ class Matcher:
                     best, best_count = k, count
         return best
 
+    def _best_scales(self, im0: LoadedImage, im1: LoadedImage) -> tuple[float, float]:
+        """The ``(scale0, scale1)`` of :func:`affineformer.inference.scale.candidates` whose single pass
+        holds the most fundamental-matrix inliers (ties: the earlier candidate)."""
+        import torch
+
+        from ..runtime import autocast
+        from .prewarp import verified_inliers
+        from .scale import candidates
+
+        best, best_count = (1.0, 1.0), -1
+        with torch.inference_mode(), autocast(self.precision, self.device):
+            for s0, s1 in candidates():
+                a, b = (_downscaled(im.image, s) if s < 1.0 else im.image for im, s in ((im0, s0), (im1, s1)))
+                out = self.model(_stack([a], [b], self.device))
+                k0, k1 = (out[f"keypoints{i}"].double().cpu().numpy() for i in (0, 1))
+                count = int(verified_inliers(k0, k1).sum()) if len(k0) >= 8 else 0
+                if count > best_count:
+                    best, best_count = (s0, s1), count
+        return best
+
     def _remember(self, image: LoadedImage, features: tuple | None) -> None:
         """Keep ``image``'s backbone output, dropping the least recently stored beyond the cache size."""
         if features is None:
@@ -418,16 +487,27 @@ class Matcher:
         while len(self._features) > self.feature_cache:
             self._features.pop(next(iter(self._features)))
 
-    def _match_small_first(self, im0: LoadedImage, im1: LoadedImage) -> MatchResult:
-        """One pair with the first pass at :attr:`first_pass_scale` (docs/design.md "A first pass at
-        reduced resolution"): the gate decides on the small pass's matches; a warped pair returns the
-        second pass, any other the full-resolution single pass."""
+    def _match_small_first(
+        self,
+        im0: LoadedImage,
+        im1: LoadedImage,
+        factors: tuple[float, float] | None = None,
+        keep_first: bool = False,
+    ) -> MatchResult:
+        """One pair with the first pass on the pair reduced by ``factors`` (default: both by
+        :attr:`first_pass_scale`, docs/design.md "A first pass at reduced resolution"): the gate decides
+        on the reduced pass's matches; a warped pair returns the second pass, any other the
+        full-resolution single pass, or with ``keep_first`` (the scale search's winner) the reduced
+        pass's matches in full-image pixels."""
         import torch
 
         from ..runtime import autocast
         from .prewarp import rematch
 
-        small = [_downscaled(im, self.first_pass_scale) for im in (im0.image, im1.image)]
+        if factors is None:
+            factors = (self.first_pass_scale, self.first_pass_scale)
+        pair_images = (im0.image, im1.image)
+        small = [_downscaled(im, f) if f < 1.0 else im for im, f in zip(pair_images, factors, strict=True)]
         scales = [(big.shape[1] / s.shape[1], big.shape[0] / s.shape[0])
                   for big, s in zip((im0.image, im1.image), small, strict=True)]
         full = _stack([im0.image], [im1.image], self.device)
@@ -446,10 +526,13 @@ class Matcher:
                 self.model, full["image0"][:, :, :h0, :w0], full["image1"][:, :, :h1, :w1], first,
                 self.prewarp, log=log,
             )
-            if pair is None:  # not warped: the output is the full-resolution single pass
+            kept = "verified_second"
+            if pair is None and keep_first:  # the reduced pass is the answer
+                pair, kept = first, "verified_first"
+            elif pair is None:  # not warped: the output is the full-resolution single pass
                 res = self.model(full)
-                pair = {k: res[k] for k in ("keypoints0", "keypoints1", "confidence")}
-            pair = self._calibrated(self._verified(pair, log.get("verified_second")))
+                pair, kept = {k: res[k] for k in ("keypoints0", "keypoints1", "confidence")}, None
+            pair = self._calibrated(self._verified(pair, log.get(kept) if kept else None))
         return self._result(pair, im0, im1, {}, 0, False)
 
     def _verified(self, pair: dict, num_verified: int | None = None) -> dict:
@@ -514,8 +597,8 @@ def _own_features(out: dict, batch: dict, side: int, b: int, image: LoadedImage)
     """Pair ``b``'s backbone output for image ``side`` from the batched first pass, where it is that of
     the image alone: when the batch was not padded beyond the image's own padded size (beyond it, the
     batch's extra zeros differ from the network's own border padding within the receptive field)."""
-    if _padded_key(image) != tuple(batch[f"image{side}"].shape[-2:]):
-        return None
+    if _padded_key(image) != tuple(batch[f"image{side}"].shape[-2:]) or f"features{side}" not in out:
+        return None  # (the ONNX Runtime backend returns no features)
     coarse, fine = out[f"features{side}"]
     return coarse[b : b + 1], fine[b : b + 1]
 

@@ -61,6 +61,7 @@ def build_method(name: str, **options: Any) -> Method:
             options.get("min_verified"),
             options.get("first_pass_scale") or 1.0,
             options.get("rotation") or "none",
+            options.get("scale") or "none",
         )
     if key == "xfeat":
         from .learned import XFeatMatcher

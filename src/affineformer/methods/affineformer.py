@@ -11,9 +11,9 @@ class AffineFormerMatcher:
     """AffineFormer (``variant`` "light" or "full"; ``weights`` "default", None for random
     initialisation, or a checkpoint path; ``prewarp`` a mode of :mod:`affineformer.inference.prewarp`,
     None for the weights' default; ``precision`` one of :data:`affineformer.runtime.PRECISIONS`;
-    ``threshold``, ``min_confidence``, ``min_verified``, ``first_pass_scale`` and ``rotation`` as in
-    :class:`affineformer.Matcher`) on one
-    image pair at the given resolution (no resizing).
+    ``threshold``, ``min_confidence``, ``min_verified``, ``first_pass_scale``, ``rotation`` and
+    ``scale`` as in :class:`affineformer.Matcher`) on one image pair at the given resolution (no
+    resizing).
 
     Keypoints are in pixels of the given images.
     """
@@ -32,13 +32,14 @@ class AffineFormerMatcher:
         min_verified: int | None = None,
         first_pass_scale: float = 1.0,
         rotation: str = "none",
+        scale: str = "none",
     ) -> None:
         from ..inference.matcher import Matcher
 
         self.matcher = Matcher(
             variant, weights=weights, device=device, max_size=0, prewarp=prewarp, precision=precision,
             threshold=threshold, min_confidence=min_confidence, min_verified=min_verified,
-            first_pass_scale=first_pass_scale, rotation=rotation,
+            first_pass_scale=first_pass_scale, rotation=rotation, scale=scale,
         )
         self.device = self.matcher.device
         self.variant, self.weights = variant, weights

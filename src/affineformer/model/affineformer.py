@@ -26,6 +26,7 @@ from .config import ModelConfig
 from .matching import dual_softmax, dual_softmax_maxima, mutual_nearest_matches, similarity_matrix
 from .position_encoding import position_encoding_map
 from .refinement import FineRefiner, cell_centers_px
+from .tracing import exporting
 from .transformer import AttentionStack
 
 #: Inputs are padded bottom-right to a multiple of this (1/32 tokens must tile the 1/8 grid).
@@ -95,7 +96,7 @@ class AffineFormer(nn.Module):
         for name, img, given in (("features0", img0, given0), ("features1", img1, given1)):
             if given is not None and tuple(given[0].shape[-2:]) != (img.shape[-2] // 8, img.shape[-1] // 8):
                 raise ValueError(f"{name} were computed for another image size than {tuple(img.shape[-2:])}")
-        if given0 is None and given1 is None and img0.shape == img1.shape:
+        if given0 is None and given1 is None and not exporting() and img0.shape == img1.shape:
             c, f = self.backbone(torch.cat([img0, img1]))
             b = img0.shape[0]
             return c[:b], c[b:], f[:b], f[b:]
@@ -134,7 +135,8 @@ class AffineFormer(nn.Module):
         feat_c0, feat_c1 = c0.flatten(2).transpose(1, 2), c1.flatten(2).transpose(1, 2)
         mask0_c, mask1_c = m0.flatten(1), m1.flatten(1)
         sim = similarity_matrix(feat_c0, feat_c1, self.config.temperature, mask0_c, mask1_c)
-        inplace = not keep_sim and not torch.is_grad_enabled()
+        # in place and chunked in eager inference; an exported graph takes the plain formulas (no loop)
+        inplace = not keep_sim and not torch.is_grad_enabled() and not exporting()
         maxima = None
         if not dense and inplace:
             conf, maxima = None, dual_softmax_maxima(sim)
@@ -160,13 +162,14 @@ class AffineFormer(nn.Module):
             **backbone,
         }
 
-    def coarse_matches(self, feats: dict) -> dict:
+    def coarse_matches(self, feats: dict, threshold: float | torch.Tensor | None = None) -> dict:
         """Dual-softmax + mutual-nearest-neighbour matches of :meth:`extract`'s ``conf_matrix`` with the
-        config's threshold, border removal and cap: ``b_ids``, ``i_ids``, ``j_ids``, ``scores`` (K,)."""
+        config's threshold (or ``threshold``: a float, or a 0-d tensor in an exported graph), border
+        removal and cap: ``b_ids``, ``i_ids``, ``j_ids``, ``scores`` (K,)."""
         cfg = self.config
         return mutual_nearest_matches(
             feats["conf_matrix"] if feats.get("conf_matrix") is not None else feats["assignment_maxima"],
-            cfg.match_threshold,
+            cfg.match_threshold if threshold is None else threshold,
             feats["hw0_c"],
             feats["hw1_c"],
             feats["mask0_c"],
@@ -231,10 +234,11 @@ class AffineFormer(nn.Module):
             out["features0"], out["features1"] = feats["features0"], feats["features1"]
         return out
 
-    def match_features(self, feats: dict) -> dict:
+    def match_features(self, feats: dict, threshold: float | torch.Tensor | None = None) -> dict:
         """Coarse matches and their refinement from :meth:`extract`'s output, with the current config's
-        threshold and refinement passes; the keys of :meth:`forward` without ``intermediates``."""
-        mt = self.coarse_matches(feats)
+        threshold (or ``threshold``) and refinement passes; the keys of :meth:`forward` without
+        ``intermediates``."""
+        mt = self.coarse_matches(feats, threshold)
         ref = self.refine(feats, mt["b_ids"], mt["i_ids"], mt["j_ids"])
         return {
             "keypoints0": ref["keypoints0"],

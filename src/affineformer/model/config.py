@@ -98,3 +98,13 @@ def model_config(variant: str = "light", **overrides) -> ModelConfig:
     if variant not in PRESETS:
         raise UserError(f"unknown variant {variant!r}; choose one of {', '.join(PRESETS)}")
     return PRESETS[variant].replace(**overrides) if overrides else PRESETS[variant]
+
+
+def config_from_dict(values: dict) -> ModelConfig:
+    """A :class:`ModelConfig` from :meth:`ModelConfig.to_dict`'s output as stored in files (JSON lists
+    back to tuples; ``variant`` picks the preset; a ``prewarp`` field of files written before the
+    prewarp moved to the matcher layer is dropped)."""
+    values = dict(values)
+    values.pop("prewarp", None)
+    variant = values.pop("variant", "light")
+    return model_config(variant, **{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})

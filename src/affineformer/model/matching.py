@@ -6,6 +6,7 @@ import torch
 import torch.nn.functional as F
 
 from ..geometry import no_autocast
+from .tracing import exporting
 
 
 def similarity_matrix(
@@ -24,7 +25,7 @@ def similarity_matrix(
     c = feat0.shape[-1]
     with no_autocast(feat0.device):  # fp32 logits under autocast too: they decide the matches
         sim = torch.einsum("bnc,bmc->bnm", feat0.float(), feat1.float() * (temperature / c))
-    if mask0 is not None and mask1 is not None and not (mask0.all() and mask1.all()):
+    if mask0 is not None and mask1 is not None and (exporting() or not (mask0.all() and mask1.all())):
         # in place, rows then columns: no second N x M buffer and no N x M bool mask (einsum's backward
         # needs its inputs only, so this is safe under autograd)
         low = torch.finfo(sim.dtype).min
@@ -74,7 +75,7 @@ def dual_softmax(
         lse_r = torch.logsumexp(sim, dim=2, keepdim=True)
         lse_c = torch.logsumexp(sim, dim=1, keepdim=True)
         conf = torch.exp(2.0 * sim - lse_r - lse_c)
-    if mask0 is not None and mask1 is not None and not (mask0.all() and mask1.all()):
+    if mask0 is not None and mask1 is not None and (exporting() or not (mask0.all() and mask1.all())):
         if inplace:
             conf.masked_fill_(~mask0[:, :, None], 0.0).masked_fill_(~mask1[:, None, :], 0.0)
         else:

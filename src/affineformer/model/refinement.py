@@ -13,11 +13,13 @@ import torch.nn as nn
 
 from ..geometry import grid_to_pixel, pixel_to_grid
 from .sampling import sample_windows
+from .tracing import exporting
 
 
 def cell_centers_px(ids: torch.Tensor, w_c: int, stride: int = 8) -> torch.Tensor:
     """Coarse cell indices ``(K,)`` of a grid ``w_c`` wide -> cell-centre pixels ``(K, 2)``."""
-    xy = torch.stack([ids % w_c, torch.div(ids, w_c, rounding_mode="floor")], dim=-1).float()
+    y = torch.div(ids, w_c, rounding_mode="floor")
+    xy = torch.stack([ids - y * w_c, y], dim=-1).float()  # ids % w_c (ids >= 0), which ONNX export lacks
     return grid_to_pixel(xy, stride)
 
 
@@ -55,7 +57,7 @@ class FineRefiner(nn.Module):
         self, source: torch.Tensor, feat_f1: torch.Tensor, b_ids: torch.Tensor, center1: torch.Tensor
     ) -> torch.Tensor:
         """Offset ``(K, 2)`` of the target point from ``center1`` (K, 2) pixels, given :meth:`source`."""
-        if b_ids.numel() == 0:
+        if not exporting() and b_ids.numel() == 0:  # an exported graph handles K = 0 by itself
             return center1.new_zeros(0, 2)
         p1 = self.proj(sample_windows(feat_f1, b_ids, pixel_to_grid(center1, 2), self.w))
         corr = torch.einsum("kic,kjc->kij", source, p1) * source.shape[-1] ** -0.5  # (K, src w^2, tgt w^2)

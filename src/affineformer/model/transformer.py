@@ -20,6 +20,7 @@ from .config import ModelConfig
 from .flow import FlowHead
 from .fusion import SelectiveFusion
 from .local_attention import DeformableLocalAttention, border_windows
+from .tracing import exporting
 
 
 def upsample_flow(u: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
@@ -96,7 +97,7 @@ class CrossBlock(nn.Module):
 
 def _pairwise(fn, a: torch.Tensor, b: torch.Tensor, ma, mb):
     """Run ``fn(src, tgt, mask_src, mask_tgt)`` in both directions, batched when shapes allow."""
-    if a.shape == b.shape and (ma is None) == (mb is None):
+    if not exporting() and a.shape == b.shape and (ma is None) == (mb is None):
         bsz = a.shape[0]
         out, info = fn(
             torch.cat([a, b]),
@@ -129,7 +130,7 @@ class AttentionStack(nn.Module):
         dict with keys ``flow0``, ``log_sigma0``, ``affine0``, ``fusion0`` (image 0 -> 1) and ``...1``."""
         infos = []
         for sb, cb in zip(self.self_blocks, self.cross_blocks, strict=True):
-            if f0.shape == f1.shape and (mask0 is None) == (mask1 is None):
+            if not exporting() and f0.shape == f1.shape and (mask0 is None) == (mask1 is None):
                 bsz = f0.shape[0]
                 both = sb(torch.cat([f0, f1]), None if mask0 is None else torch.cat([mask0, mask1]))
                 f0, f1 = both[:bsz], both[bsz:]

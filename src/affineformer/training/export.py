@@ -17,13 +17,13 @@ def export_weights(checkpoint: str | os.PathLike, path: str | os.PathLike) -> Pa
 
     from ..errors import UserError
     from ..model import AffineFormer
+    from ..model.config import config_from_dict
     from ..weights import read_state_dict, save_weights
-    from .module import _model_config_from_dict
 
     state, cfg = read_state_dict(checkpoint)
     if not cfg:
         raise UserError(f"{checkpoint} has no model config: is it an affineformer training checkpoint?")
-    model = AffineFormer(_model_config_from_dict(cfg))
+    model = AffineFormer(config_from_dict(cfg))
     model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in state.items()})
     step = torch.load(checkpoint, map_location="cpu", weights_only=True).get("global_step", -1)
     return save_weights(model, path, {"source_checkpoint": Path(checkpoint).name, "global_step": step})

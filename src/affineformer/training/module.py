@@ -8,7 +8,8 @@ import lightning as L
 import torch
 
 from ..errors import UserError
-from ..model import AffineFormer, model_config
+from ..model import AffineFormer
+from ..model.config import config_from_dict
 from ..model.matching import mutual_nearest_matches
 from .config import OptimSection, _listify, section_from_dict
 from .losses import LossConfig, total_loss
@@ -45,14 +46,6 @@ def sample_fine_matches(
     return tuple(torch.cat([p[pick_pred], g[pick_gt]]) for p, g in zip(pred, gt, strict=True))
 
 
-def _model_config_from_dict(values: dict):
-    values = dict(values)
-    # checkpoints written before the prewarp moved to the matcher layer carry it as a network field
-    values.pop("prewarp", None)
-    variant = values.pop("variant", "light")
-    return model_config(variant, **{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
-
-
 class AffineFormerModule(L.LightningModule):
     """Trains :class:`~affineformer.model.AffineFormer` with the losses of Sec. 3.5.
 
@@ -69,7 +62,7 @@ class AffineFormerModule(L.LightningModule):
     def __init__(self, model_config: dict, loss: dict | None = None, optim: dict | None = None,
                  steps_per_epoch: float | None = None) -> None:
         super().__init__()
-        cfg = _model_config_from_dict(model_config)
+        cfg = config_from_dict(model_config)
         self.save_hyperparameters({"model_config": _listify(cfg.to_dict()), "loss": dict(loss or {}),
                                    "optim": _listify(dict(optim or {})), "steps_per_epoch": steps_per_epoch})
         self.model = AffineFormer(cfg)
