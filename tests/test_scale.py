@@ -64,3 +64,26 @@ def test_search_matches_the_zoomed_pair(zoomed, swap):
 def test_unknown_scale_mode_is_one_line():
     with pytest.raises(UserError, match="scale must be one of"):
         Matcher(scale="pyramid")
+
+
+def test_zoom_benchmark_draws_close_far_pairs_both_ways():
+    """``synthetic-zoom``: x3-x4 in on even pairs, out on odd ones (the local scale of H at the centre)."""
+    from affineformer.cli import build_parser
+    from affineformer.evaluation.benchmarks import build_benchmark
+    from affineformer.evaluation.synthetic import ZOOM_RANGE
+
+    args = build_parser().parse_args(["eval", "homography", "--benchmark", "synthetic-zoom"])
+    assert args.benchmark == "synthetic-zoom"
+    bench = build_benchmark("homography", "synthetic-zoom", None, 4)
+    for key in range(4):
+        pair = bench.load(key)
+        h, w = pair.image0.shape
+        c = np.array([[(w - 1) / 2, (h - 1) / 2]])
+        J = np.stack([apply_homography(pair.H_0to1, c + d)[0][0] - apply_homography(pair.H_0to1, c)[0][0]
+                      for d in ([1e-3, 0], [0, 1e-3])], 1) / 1e-3
+        zoom = np.sqrt(abs(np.linalg.det(J)))
+        lo, hi = ZOOM_RANGE
+        if key % 2 == 0:
+            assert 0.8 * lo <= zoom <= 1.2 * hi  # perspective moves the local scale a little
+        else:
+            assert 0.8 / hi <= zoom <= 1.2 / lo

@@ -212,7 +212,7 @@ def register(subparsers) -> None:
         epilog=HOMOGRAPHY_EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    _add_common(hom, ("synthetic", "synthetic-rotated", "hpatches"))
+    _add_common(hom, ("synthetic", "synthetic-rotated", "synthetic-zoom", "hpatches"))
     hom.set_defaults(func=run, task="homography", cache_dir=None, split="test")
     sfm = sub.add_parser(
         "sfm",
@@ -263,7 +263,8 @@ def run(args: argparse.Namespace) -> int:
     if args.top_k is not None and args.top_k < 1:
         raise UserError("--top-k must be at least 1")
     max_pairs = args.max_pairs
-    if max_pairs is None and args.benchmark in ("synthetic", "synthetic-plaza", "synthetic-rotated"):
+    synthetic = ("synthetic", "synthetic-plaza", "synthetic-rotated", "synthetic-zoom")
+    if max_pairs is None and args.benchmark in synthetic:
         max_pairs = SYNTHETIC_DEFAULT_MAX_PAIRS
     top_k = args.top_k
     if top_k is None and args.benchmark == "hpatches":
