@@ -27,8 +27,9 @@ TOL_PX = 0.05
 
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory):
+    """The shipped light weights exported through the CLI (``affineformer export onnx``)."""
     path = tmp_path_factory.mktemp("onnx") / "light.onnx"
-    export_onnx(path, "light", "default")
+    assert main(["export", "onnx", "--variant", "light", "--output", str(path)]) == 0
     return path
 
 
@@ -146,6 +147,12 @@ def test_metadata_carries_the_weights_defaults(exported):
     assert meta["inference"] == shipped
     assert meta["variant"] == "light" and meta["opset"] == 18
     assert meta["inputs"] == ["image0", "mask0", "image1", "mask1", "threshold"]
+
+
+def test_export_refuses_a_missing_folder_in_one_line(tmp_path):
+    with pytest.raises(UserError):
+        export_onnx(tmp_path / "missing" / "x.onnx")
+    assert not (tmp_path / "missing").exists()
 
 
 def test_bad_files_give_one_line(tmp_path, capsys):

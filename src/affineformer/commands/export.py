@@ -63,9 +63,8 @@ def run(args: argparse.Namespace) -> int:
             opset=args.opset or DEFAULT_OPSET,
             fine_iterations=args.fine_iterations,
         )
-    for w in caught:
-        if issubclass(w.category, UserWarning) and "weights" in str(w.message):
-            print(f"warning: {str(w.message).splitlines()[0]}", file=sys.stderr)
+    for w in caught:  # e.g. untrained full weights; the exporter's own warnings are silenced inside
+        print(f"warning: {str(w.message).splitlines()[0]}", file=sys.stderr)
     meta = read_metadata(path)
     inf = meta["inference"]
     print(

@@ -442,7 +442,6 @@ class Matcher:
         import torch
 
         from ..runtime import autocast
-        from .prewarp import verified_inliers
         from .rotation import SEARCH_SCALE, TURNS
 
         scale = min(SEARCH_SCALE, self.first_pass_scale)
@@ -450,13 +449,20 @@ class Matcher:
         a = _downscaled(im0.image, scale)
         with torch.inference_mode(), autocast(self.precision, self.device):
             for k in TURNS:
-                b = _downscaled(np.ascontiguousarray(np.rot90(im1.image, k)), scale)
-                out = self.model(_stack([a], [b], self.device))
-                k0, k1 = (out[f"keypoints{i}"].double().cpu().numpy() for i in (0, 1))
-                count = int(verified_inliers(k0, k1).sum()) if len(k0) >= 8 else 0
+                turned = np.ascontiguousarray(np.rot90(im1.image, k))
+                count = self._quick_inliers(a, _downscaled(turned, scale))
                 if count > best_count:
                     best, best_count = k, count
         return best
+
+    def _quick_inliers(self, image0: np.ndarray, image1: np.ndarray) -> int:
+        """Fundamental-matrix inliers of one single pass on ``(H, W)`` images (0 below 8 matches): the
+        score of the rotation and scale searches (call under inference mode and autocast)."""
+        from .prewarp import verified_inliers
+
+        out = self.model(_stack([image0], [image1], self.device))
+        k0, k1 = (out[f"keypoints{i}"].double().cpu().numpy() for i in (0, 1))
+        return int(verified_inliers(k0, k1).sum()) if len(k0) >= 8 else 0
 
     def _best_scales(self, im0: LoadedImage, im1: LoadedImage) -> tuple[float, float]:
         """The ``(scale0, scale1)`` of :func:`affineformer.inference.scale.candidates` whose single pass
@@ -464,16 +470,12 @@ class Matcher:
         import torch
 
         from ..runtime import autocast
-        from .prewarp import verified_inliers
         from .scale import candidates
 
         best, best_count = (1.0, 1.0), -1
         with torch.inference_mode(), autocast(self.precision, self.device):
             for s0, s1 in candidates():
-                a, b = (_downscaled(im.image, s) if s < 1.0 else im.image for im, s in ((im0, s0), (im1, s1)))
-                out = self.model(_stack([a], [b], self.device))
-                k0, k1 = (out[f"keypoints{i}"].double().cpu().numpy() for i in (0, 1))
-                count = int(verified_inliers(k0, k1).sum()) if len(k0) >= 8 else 0
+                count = self._quick_inliers(_downscaled(im0.image, s0), _downscaled(im1.image, s1))
                 if count > best_count:
                     best, best_count = (s0, s1), count
         return best
@@ -507,9 +509,9 @@ class Matcher:
         if factors is None:
             factors = (self.first_pass_scale, self.first_pass_scale)
         pair_images = (im0.image, im1.image)
-        small = [_downscaled(im, f) if f < 1.0 else im for im, f in zip(pair_images, factors, strict=True)]
+        small = [_downscaled(im, f) for im, f in zip(pair_images, factors, strict=True)]
         scales = [(big.shape[1] / s.shape[1], big.shape[0] / s.shape[0])
-                  for big, s in zip((im0.image, im1.image), small, strict=True)]
+                  for big, s in zip(pair_images, small, strict=True)]
         full = _stack([im0.image], [im1.image], self.device)
         (h0, w0), (h1, w1) = im0.image.shape, im1.image.shape
         with torch.inference_mode(), autocast(self.precision, self.device):
@@ -605,9 +607,11 @@ def _own_features(out: dict, batch: dict, side: int, b: int, image: LoadedImage)
 
 def _downscaled(image: np.ndarray, scale: float) -> np.ndarray:
     """``(H, W)`` ``image`` with its longest side scaled by ``scale`` (at least 8 px; OpenCV's area
-    filter, :func:`affineformer.data.common.resize_image`)."""
+    filter, :func:`affineformer.data.common.resize_image`); ``image`` itself at ``scale >= 1``."""
     from ..data.common import resize_image, resized_size
 
+    if scale >= 1.0:
+        return image
     h, w = image.shape
     return resize_image(image, resized_size(w, h, max(8, round(max(w, h) * scale)), 1))
 

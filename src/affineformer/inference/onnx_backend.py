@@ -36,7 +36,6 @@ import logging
 import os
 import warnings
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -114,7 +113,7 @@ def export_onnx(
     from torch.export import Dim
 
     from ..io import atomic_output, check_output_path
-    from ..weights import build_model, matcher_defaults, read_inference_defaults, resolve_weights
+    from ..weights import build_model, matcher_defaults, resolve_weights
     from .matcher import INIT_SEED
 
     check_output_path(output)
@@ -155,7 +154,6 @@ def export_onnx(
         "version": 1,
         "variant": variant,
         "weights": None if path is None else Path(path).name,
-        "weights_inference_defaults": read_inference_defaults(path) if path is not None else {},
         "inference": defaults,
         "config": model.config.to_dict(),
         "opset": int(opset),
@@ -276,7 +274,7 @@ class OnnxNetwork:
             sizes = []
             for side, img in ((0, img0), (1, img1)):
                 mask = batch.get(f"mask{side}")
-                arr, valid, hw = _padded(img[b, 0], None if mask is None else mask[b])
+                arr, valid, hw = _padded(img[b : b + 1], None if mask is None else mask[b : b + 1])
                 feeds[f"image{side}"], feeds[f"mask{side}"] = arr, valid
                 sizes.append(hw)
             k0, k1, conf = self.session.run(list(OUTPUT_NAMES), feeds)
@@ -286,29 +284,22 @@ class OnnxNetwork:
             outs["keypoints1"].append(k1)
             outs["confidence"].append(conf)
             outs["batch_indexes"].append(np.full(len(k0), b, dtype=np.int64))
-        device = img0.device
-        result: dict[str, Any] = {
-            k: torch.from_numpy(np.concatenate(v).astype(v[0].dtype, copy=False)).to(device)
-            for k, v in outs.items()
-        }
-        return result
+        return {k: torch.from_numpy(np.concatenate(v)).to(img0.device) for k, v in outs.items()}
 
 
 def _padded(image, mask) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
-    """``(H, W)`` torch image (and mask) -> ``(1, 1, Hp, Wp)`` float32, ``(1, Hp, Wp)`` bool padded
-    bottom-right to multiples of 32, and the unpadded ``(H, W)``."""
-    arr = image.detach().float().cpu().numpy()
-    h, w = arr.shape
-    hp, wp = -(-h // 32) * 32, -(-w // 32) * 32
-    if max(hp, wp) > MAX_SIDE:
+    """``(1, 1, H, W)`` torch image (and ``(1, H, W)`` mask or None) -> the graph's ``(1, 1, Hp, Wp)``
+    float32 and ``(1, Hp, Wp)`` bool, padded as the torch network pads
+    (:func:`affineformer.model.affineformer.pad_image`), and the unpadded ``(H, W)``."""
+    from ..model.affineformer import DIVISOR, pad_image
+
+    h, w = image.shape[-2:]
+    if max(-(-h // DIVISOR), -(-w // DIVISOR)) * DIVISOR > MAX_SIDE:
         raise UserError(
             f"an exported graph takes image sides up to {MAX_SIDE} px, got {w}x{h}: use a smaller max_size"
         )
-    out = np.zeros((1, 1, hp, wp), np.float32)
-    out[0, 0, :h, :w] = arr
-    valid = np.zeros((1, hp, wp), bool)
-    valid[0, :h, :w] = True if mask is None else mask.detach().cpu().numpy().astype(bool)
-    return out, valid, (h, w)
+    padded, valid = pad_image(image.detach().float().cpu(), None if mask is None else mask.detach().cpu())
+    return padded.numpy(), valid.numpy(), (h, w)
 
 
 def cached_export(variant: str, weights: str | os.PathLike | None) -> Path:
