@@ -1,0 +1,73 @@
+# Stage 12 of the AffineFormer-L weights (issues 16 and 18, docs/design.md "Real footage in training",
+# round 6): stage 11b continued (its exported moving average as the start; 11b was not worse than the
+# shipped file anywhere but short of the real-val gain) with the real source back at a low weight.
+# Stages 9/10 had it at 1 of 5.5 of the samples (+2.8 AUC@10 on real val, -5 to -8 on the synthetic
+# sets); here it is 0.5 of 4.5 (about 1 sample in 9), on top of the scene families.
+# Build the real train scene first: python scripts/build_real_benchmark.py --only dlib-bobot-table
+#   affineformer train --config configs/light-stage12-families-real.yaml --output runs/stage12 \
+#     --init-weights runs/stage11b/affineformer-light-stage11b.safetensors --precision bf16-mixed --max-minutes N
+base: synthetic-light-stage7.yaml   # everything not restated here (lists are restated whole)
+data:
+  train:
+    - type: synthetic            # procedural textures: no download needed
+      weight: 0.5
+      length: 100000
+      seed: 120
+      size: [384, 384]
+      difficulty: [0.0, 1.0]
+      supersample: 2
+      photometric: true
+      family: {room: 1.0, clutter: 1.0, street: 1.0}
+    - type: synthetic            # the same scenes textured with the training photos
+      weight: 1.0
+      optional: true
+      length: 100000
+      seed: 121
+      size: [384, 384]
+      difficulty: [0.0, 1.0]
+      supersample: 2
+      photometric: true
+      texture_dir: ${AFFINEFORMER_PHOTOS:-~/.cache/affineformer/photos}/train-permissive.txt
+      texture_split: all         # the list is already the training split
+      family: {room: 1.0, clutter: 1.0, street: 1.0}
+    - type: homography
+      weight: 2.0
+      optional: true
+      file_list: ${AFFINEFORMER_PHOTOS:-~/.cache/affineformer/photos}/train-permissive.txt
+      size: [384, 384]
+      length: 10000
+      crop_scale: [1.0, 3.0]
+      homography: {max_angle: 50.0, scale: [0.5, 2.0], max_perspective: 0.25, max_translation: 1.0, min_overlap: 0.3}
+    - type: homography           # the tail: strong zoom in
+      weight: 0.25
+      optional: true
+      file_list: ${AFFINEFORMER_PHOTOS:-~/.cache/affineformer/photos}/train-permissive.txt
+      size: [384, 384]
+      length: 10000
+      crop_scale: [1.0, 3.0]
+      homography: {max_angle: 50.0, scale: [1.4, 2.2], max_perspective: 0.3, max_translation: 0.6, min_overlap: 0.25}
+    - type: homography           # the tail: strong zoom out
+      weight: 0.25
+      optional: true
+      file_list: ${AFFINEFORMER_PHOTOS:-~/.cache/affineformer/photos}/train-permissive.txt
+      size: [384, 384]
+      length: 10000
+      crop_scale: [1.0, 3.0]
+      homography: {max_angle: 50.0, scale: [0.45, 0.71], max_perspective: 0.3, max_translation: 0.6, min_overlap: 0.25}
+    - type: real                 # real footage, COLMAP tracks, at a low weight (about 1 sample in 9)
+      weight: 0.5
+      root: ${AFFINEFORMER_REAL:-~/.cache/affineformer/real}
+      size: [384, 288]
+      zoom: [1.0, 1.5]
+      length: 10000
+      photometric: true
+      flow: false                # no L_flow from tracks (stage 10's choice)
+loss:
+  lambda_epi: 0.1                # a tenth of L_f: one direction, on matches no track supervises
+trainer:
+  seed: 12
+  ema_decay: 0.999
+optim:
+  lr: 1.25e-4                    # stage 7's rate, halved after 1500 steps
+  milestones: [1500]
+  milestone_unit: step
