@@ -206,6 +206,28 @@ def test_reconstruct_shards_resume_and_database(tmp_path, capsys):
             assert db.num_keypoints_for_image(ids[a]) == len(hloc.keypoints[a])
     finally:
         db.close()
+    # --min-confidence applies to the cached matches when they are read: the same cache, no new
+    # matching, and the database holds only the matches at or above the floor
+    from affineformer.cli import build_parser
+    from affineformer.commands.reconstruct import matcher_settings
+    from affineformer.sfm.pipeline import cache_path, confident, load_pair
+
+    parsed = build_parser().parse_args(common)
+    parsed.min_verified = 0  # as reconstruct sets it
+    settings = matcher_settings(parsed)
+    cached = [load_pair(cache_path(out / "matches", p, settings), p, settings) for p in pairs]
+    floor = float(np.median(np.concatenate([pm.confidence for pm in cached])))
+    expected = [len(confident(pm, floor).confidence) for pm in cached]
+    assert 0 < sum(expected) < sum(len(pm.confidence) for pm in cached)
+    assert main([*common, "--merge", "--min-confidence", f"{floor}"]) in (0, 1)
+    db = pycolmap.Database.open(str(out / "database.db"))
+    try:
+        ids = {i.name: i.image_id for i in db.read_all_images()}
+        got = [len(db.read_matches(ids[a], ids[b])) if (a in ids and b in ids) else 0 for a, b in pairs]
+    finally:
+        db.close()
+    # one-to-one merging may drop a few more; never keeps a match below the floor
+    assert all(g <= e for g, e in zip(got, expected, strict=True)) and sum(got) > 0
 
 
 def test_prewarp_option(tmp_path, images, capsys):

@@ -87,9 +87,10 @@ def test_colmap_sift_reconstructs_a_rendered_sequence(tmp_path):
     """COLMAP's own SIFT pipeline (the baseline of the benchmark) on 12 rendered clutter frames, one
     thread: every frame registers and the poses are right to a few degrees."""
     seq = sfm.render_sequence("clutter", tmp_path / "cache", n_frames=12, size=(320, 240))
-    poses, stats = sfm.run_colmap_sift(seq, tmp_path / "work", "sequential:5", mapping_threads=1)
+    poses, stats = sfm.run_colmap_sift(seq, tmp_path / "work", "sequential:5")
     summary = sfm.summarize(sfm.pairwise_errors(seq.poses(), poses), len(poses), 12)
     assert summary["registered"] == 12 and stats["points"] > 200
+    assert all(stats[f"seconds_{k}"] > 0 for k in ("extraction", "matching", "mapping"))
     assert summary["median_rot"] < 2.0 and summary["auc@20"] > 50.0
 
 
@@ -120,3 +121,41 @@ def test_eval_sfm_errors_are_one_line(tmp_path, capsys):
                  "--work-dir", str(tmp_path / "w")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 4 and all(line.startswith("error: ") for line in err)
+
+
+def test_eval_command_defaults_match_the_benchmark():
+    """The parser's copies of the benchmark's stream and families (kept there so that building the
+    parser imports nothing heavy) are the benchmark's own."""
+    from affineformer.commands import eval as eval_cmd
+
+    assert eval_cmd.SFM_SEED == sfm.SFM_SEED
+    assert eval_cmd.SFM_FAMILIES_DEFAULT == sfm.SFM_FAMILIES
+
+
+def _sfm_defaults_script():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "validate_sfm_defaults.py"
+    spec = importlib.util.spec_from_file_location("validate_sfm_defaults", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_sfm_defaults_rule():
+    """docs/design.md "SfM defaults": an accuracy candidate needs +1.0 pooled AUC@5; a speed candidate
+    at most -0.5 and at least 10 % less time; runs that differ only after matching share the matches."""
+    script = _sfm_defaults_script()
+    base = {"auc@5": 50.0, "seconds": 200.0}
+    assert script.verdict(base, {"auc@5": 51.0, "seconds": 400.0}, "accuracy")[0]
+    assert not script.verdict(base, {"auc@5": 50.9, "seconds": 100.0}, "accuracy")[0]
+    assert script.verdict(base, {"auc@5": 49.5, "seconds": 180.0}, "speed")[0]
+    assert not script.verdict(base, {"auc@5": 49.4, "seconds": 100.0}, "speed")[0]
+    assert not script.verdict(base, {"auc@5": 60.0, "seconds": 181.0}, "speed")[0]
+    shipped = ["--weights", "default"]
+    after = ["--refine-tracks", "1", "--min-confidence", "0.8"]
+    assert script.matching_options(shipped + after) == tuple(shipped)
+    assert script.matching_options(shipped + ["--prewarp", "none"]) == (*shipped, "--prewarp", "none")
+    both = script.combine(["refine-tracks-1", "prewarp-none"])
+    assert both == ["--refine-tracks", "1", "--prewarp", "none"]

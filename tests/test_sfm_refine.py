@@ -4,6 +4,8 @@ cameras."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import torch
 
@@ -58,3 +60,10 @@ def test_reconstruct_with_track_refinement(tmp_path, capsys):
     assert len(poses) == registered >= 5 and stats["points"] > 100  # every camera of the mapping kept
     errors = [r["rot"] for r in sfm.pairwise_errors(seq.poses(), poses) if np.isfinite(r["rot"])]
     assert np.median(errors) < 3.0
+    # every stage of the run has its seconds, in timings.json and in the benchmark's statistics
+    stages = ("matching", "merge", "database", "verification", "mapping", "refinement")
+    timings = json.loads((tmp_path / "work" / "timings.json").read_text())
+    assert set(timings) == set(stages) and all(v >= 0 for v in timings.values())
+    assert timings["matching"] > 0 and timings["mapping"] > 0
+    assert {f"seconds_{k}" for k in stages} <= set(stats)
+    assert "pairs/s" in next(ln for ln in out.splitlines() if ln.startswith("matched "))

@@ -119,6 +119,7 @@ def _add_common(p: argparse.ArgumentParser, benchmarks: tuple[str, ...]) -> None
 
 
 SFM_FAMILIES_DEFAULT = ("room", "clutter", "street", "plaza")
+SFM_SEED = 150_004  # affineformer.evaluation.sfm.SFM_SEED, not imported at parser time (tests check)
 SFM_EPILOG = """\
 Sequences: one per scene family (affineformer.data.scene_families; plaza is the held-back family,
 the textures are the held-out half), rendered once into --cache-dir. Each method reconstructs each
@@ -134,6 +135,7 @@ Example:
 
 def run_sfm(args: argparse.Namespace) -> int:
     import json
+    import shlex
     import tempfile
     from pathlib import Path
 
@@ -154,14 +156,22 @@ def run_sfm(args: argparse.Namespace) -> int:
 
     sequential_overlap(args.pairs)
     families = [f.strip() for f in args.families.split(",") if f.strip()]
-    sequences = [render_sequence(f, args.cache_dir, n_frames=args.frames, size=(w, h)) for f in families]
+    if args.seed < 0:
+        raise UserError(f"--seed must be at least 0, got {args.seed}")
+    try:
+        extra = shlex.split(args.reconstruct_args)
+    except ValueError as exc:
+        raise UserError(f"--reconstruct-args: {exc}") from None
+    sequences = [render_sequence(f, args.cache_dir, seed=args.seed, n_frames=args.frames, size=(w, h))
+                 for f in families]
     work = args.work_dir or (str(Path(args.output) / "work") if args.output else tempfile.mkdtemp())
-    results = evaluate_sfm(sequences, methods, work, args.pairs)
+    results = evaluate_sfm(sequences, methods, work, args.pairs, extra_args=extra)
+    results["seed"] = args.seed
     keys = ("auc@5", "auc@10", "auc@20", "median_rot", "median_trans", "registered", "points",
             "reprojection_error", "seconds")
     header = f"{'sequence':10s} {'method':13s} " + " ".join(f"{k[:10]:>10s}" for k in keys)
-    print(f"sfm ({args.benchmark}), {len(sequences)} sequences of {args.frames} frames at {w}x{h}, "
-          f"pairs {args.pairs}")
+    print(f"sfm ({args.benchmark}, stream {args.seed}), {len(sequences)} sequences of {args.frames} frames "
+          f"at {w}x{h}, pairs {args.pairs}" + (f", reconstruct {args.reconstruct_args}" if extra else ""))
     print(header + "\n" + "-" * len(header))
     for seq in [*(s.name for s in sequences), "overall"]:
         for m in methods:
@@ -175,6 +185,12 @@ def run_sfm(args: argparse.Namespace) -> int:
                 else:
                     cells.append(f"{v:.2f}" if k in ("reprojection_error",) else f"{v:.1f}")
             print(f"{seq:10s} {m:13s} " + " ".join(f"{c:>10s}" for c in cells))
+    for m in methods:
+        stages = {k[len("seconds_"):]: v for k, v in results["methods"][m]["overall"].items()
+                  if k.startswith("seconds_")}
+        if stages:
+            listed = ", ".join(f"{k} {v:.1f}" for k, v in stages.items())
+            print(f"seconds per stage, all sequences, {m}: {listed}")
     if args.output:
         out = Path(args.output)
         out.mkdir(parents=True, exist_ok=True)
@@ -231,6 +247,12 @@ def register(subparsers) -> None:
     sfm.add_argument("--frames", type=int, default=40, help="frames per sequence (default 40)")
     sfm.add_argument("--size", default="640x480", help="WxH of the frames (default 640x480)")
     sfm.add_argument("--pairs", default="sequential:5", help="exhaustive, sequential or sequential:N")
+    sfm.add_argument("--seed", type=int, default=SFM_SEED,
+                     help=f"stream of the rendered sequences (default {SFM_SEED}, the benchmark; "
+                     "reconstruct's defaults are chosen on another, 777)")
+    sfm.add_argument("--reconstruct-args", default="", metavar="ARGS",
+                     help="more options for the affineformer methods' reconstruct runs, in quotes "
+                     "(e.g. \"--quantum 2 --prewarp none\")")
     sfm.add_argument("--cache-dir", default="~/.cache/affineformer/sfm", help="rendered sequences")
     sfm.add_argument("--work-dir", default=None, help="reconstructions (default: OUTPUT/work or a temp dir)")
     sfm.add_argument("--output", default=None, help="folder for results.json")

@@ -63,7 +63,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_matcher_arguments(p)
     p.add_argument(
         "--colmap-threads", type=int, default=-1, metavar="N",
-        help="threads of COLMAP's mapping (default -1: all)",
+        help="threads of COLMAP's geometric verification and mapping (default -1: all)",
     )
     p.add_argument(
         "--refine-tracks", type=int, default=0, metavar="ROUNDS",
@@ -80,6 +80,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import sys
+    import time
     from pathlib import Path
 
     from ..errors import UserError
@@ -110,16 +111,20 @@ def run(args: argparse.Namespace) -> int:
     output.mkdir(exist_ok=True)
     settings = matcher_settings(args)
     cache = output / "matches"
+    timings: dict[str, float] = {}
 
     if not args.merge:
         todo = shard_pairs(pairs, *parse_shard(args.shard)) if args.shard else pairs
         match_fn = PairMatcher(args, images)
+        t0 = time.perf_counter()
         new, cached = match_pairs(todo, match_fn, cache, settings, progress=not args.quiet)
+        timings["matching"] = time.perf_counter() - t0
         where = f"shard {args.shard}: " if args.shard else ""
         m = match_fn.matcher  # None when every pair came from the cache
         how = "" if m is None else f" on {m.device.type} ({m.precision})"
         counts = f"{new} pair(s), {cached} already cached ({len(todo)} of {len(pairs)} pairs)"
-        print(f"{where}matched {counts}{how}")
+        rate = f", {new / timings['matching']:.2f} pairs/s" if new else ""
+        print(f"{where}matched {counts}{how} in {timings['matching']:.1f} s{rate}")
         if args.shard:
             print("when all shards are done, run the same command with --merge instead of --shard")
             return 0
@@ -134,6 +139,8 @@ def run(args: argparse.Namespace) -> int:
             quantum=args.quantum,
             min_matches=args.min_matches,
             num_threads=args.colmap_threads,
+            timings=timings,
+            min_confidence=getattr(args, "min_confidence", 0.0),
         )
     if args.export_hloc is not None:
         from ..sfm.hloc_io import write_hloc
@@ -147,13 +154,29 @@ def run(args: argparse.Namespace) -> int:
         f"{verified} verified"
     )
     if summary.num_registered == 0:
+        write_timings(output, timings)
         print("reconstruction failed: COLMAP could not register any image pair", file=sys.stderr)
         return 1
     print(f"{summary}; model in {summary.path}")
     if args.refine_tracks > 0:
+        t0 = time.perf_counter()
         with colmap_log(verbose=not args.quiet):
             refine_model(args, images, summary.path, match_fn if not args.merge else None)
+        timings["refinement"] = time.perf_counter() - t0
+    write_timings(output, timings)
+    print("seconds: " + ", ".join(f"{k} {v:.1f}" for k, v in timings.items()))
     return 0
+
+
+def write_timings(output, timings: dict[str, float]) -> None:
+    """``OUTPUT_DIR/timings.json``: the seconds of each stage of this run (matching, merge, database,
+    verification, mapping, refinement; a stage that did not run is absent)."""
+    import json
+
+    from ..io import atomic_output
+
+    with atomic_output(output / "timings.json") as tmp:
+        tmp.write_text(json.dumps({k: round(v, 3) for k, v in timings.items()}, indent=1))
 
 
 def refine_model(args: argparse.Namespace, images, model_path, match_fn=None) -> None:
@@ -190,7 +213,9 @@ def refine_model(args: argparse.Namespace, images, model_path, match_fn=None) ->
 
 def matcher_settings(args: argparse.Namespace) -> str:
     """The options that change the matches (the cache key); the device is deliberately not one, the
-    precision it resolves to is."""
+    precision it resolves to is. ``--min-confidence`` is not one either: the cache keeps every match
+    with its calibrated confidence and the floor applies when the cache is read, so changing it never
+    matches again."""
     import json
     import os
     import warnings
@@ -217,7 +242,6 @@ def matcher_settings(args: argparse.Namespace) -> str:
             "max_size": args.max_size,
             "threshold": args.threshold,
             "prewarp": args.prewarp,
-            "min_confidence": getattr(args, "min_confidence", 0.0),
             "min_verified": getattr(args, "min_verified", None),
             "rotation": getattr(args, "rotation", "none"),
             "scale": getattr(args, "scale", "none"),
@@ -248,7 +272,8 @@ class PairMatcher:
         if self.matcher is None:
             from .match import build_matcher
 
-            self.matcher = build_matcher(self.args)
+            # every match is cached; --min-confidence applies when the cache is read
+            self.matcher = build_matcher(argparse.Namespace(**{**vars(self.args), "min_confidence": 0.0}))
             self.matcher.feature_cache = self.keep  # an image's backbone runs once for its pairs
         result = self.matcher.match(self._image(name0), self._image(name1))
         return result.keypoints0, result.keypoints1, result.confidence

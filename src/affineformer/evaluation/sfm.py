@@ -41,10 +41,11 @@ SFM_SIZE = (640, 480)
 SFM_METHODS = ("affineformer", "affineformer-refined", "colmap-sift")
 #: ``reconstruct`` options of each affineformer method (beyond the pairs and the camera mode).
 AFFINEFORMER_OPTIONS = {"affineformer": [], "affineformer-refined": ["--refine-tracks", "1"]}
-#: COLMAP threads of every method's mapping: one, which narrows the spread between runs (on 8-frame
-#: sequences two fully multithreaded runs differed by up to 50 AUC@5 points) but does not remove it;
-#: only every COLMAP stage on one thread repeats exactly (docs/design.md "SfM benchmark").
-MAPPING_THREADS = 1
+#: COLMAP threads of every stage of every method (SIFT extraction and matching, geometric verification,
+#: mapping): one. Two multithreaded runs of an 8-frame sequence differed by up to 50 AUC@5 points, one
+#: mapping thread alone still left 0.13 between two runs; every COLMAP stage on one thread repeats
+#: exactly (docs/design.md "SfM benchmark"). The network's matching keeps torch's threads.
+COLMAP_THREADS = 1
 AUC_THRESHOLDS = (5.0, 10.0, 20.0)
 #: Statistics of a method that returned no model.
 NO_MODEL = {"points": 0, "reprojection_error": float("nan")}
@@ -234,34 +235,42 @@ def reconstruction_poses(path: str | Path) -> tuple[dict[str, np.ndarray], dict]
 
 
 def run_affineformer(seq: Sequence, work: Path, pairs: str, extra: list[str] | None = None):
-    """``affineformer reconstruct`` on ``seq`` (single camera, ``pairs``) -> poses, stats."""
+    """``affineformer reconstruct`` on ``seq`` (single camera, ``pairs``, COLMAP on
+    :data:`COLMAP_THREADS`) -> poses, stats (with the seconds of its stages, ``seconds_<stage>``)."""
     from ..cli import main as cli_main
 
     out = work
     args = ["reconstruct", str(seq.frames), str(out), "--pairs", pairs, "--camera-mode", "single", "--quiet",
-            "--colmap-threads", str(MAPPING_THREADS)]
+            "--colmap-threads", str(COLMAP_THREADS)]
     model = out / "sparse" / "0"
-    if cli_main(args + list(extra or [])) != 0 or not model.is_dir():
-        return {}, dict(NO_MODEL)
-    return reconstruction_poses(model)
+    ok = cli_main(args + list(extra or [])) == 0 and model.is_dir()
+    timing_file = out / "timings.json"
+    stages = json.loads(timing_file.read_text()) if timing_file.is_file() else {}
+    poses, stats = reconstruction_poses(model) if ok else ({}, dict(NO_MODEL))
+    stats.update({f"seconds_{k}": float(v) for k, v in stages.items()})
+    return poses, stats
 
 
-def run_colmap_sift(seq: Sequence, work: Path, pairs: str, mapping_threads: int = MAPPING_THREADS):
+def run_colmap_sift(seq: Sequence, work: Path, pairs: str, threads: int = COLMAP_THREADS):
     """pycolmap's SIFT pipeline (:func:`affineformer.data.real.pseudo_gt.sift_reconstruction`:
-    extraction, matching of the same pairs, incremental mapping) on ``seq`` with one shared camera of
-    the model ``affineformer reconstruct`` uses (SIMPLE_RADIAL) -> poses, stats."""
+    extraction, matching of the same pairs, incremental mapping, all on ``threads``) on ``seq`` with
+    one shared camera of the model ``affineformer reconstruct`` uses (SIMPLE_RADIAL) -> poses, stats
+    (with ``seconds_<stage>``)."""
     from ..data.real.pseudo_gt import sift_reconstruction
 
     overlap = sequential_overlap(pairs)
+    stages: dict = {}
     try:
         model = sift_reconstruction(
             seq.frames, work / "colmap-sift", list(seq.names), single_camera=True,
             matching="exhaustive" if overlap is None else "sequential", overlap=overlap or 1,
-            quadratic_overlap=False, mapping_threads=mapping_threads,
+            quadratic_overlap=False, num_threads=threads, timings=stages,
         )
+        poses, stats = reconstruction_poses(model)
     except UserError:
-        return {}, dict(NO_MODEL)
-    return reconstruction_poses(model)
+        poses, stats = {}, dict(NO_MODEL)
+    stats.update({f"seconds_{k}": float(v) for k, v in stages.items()})
+    return poses, stats
 
 
 def sequential_overlap(pairs: str) -> int | None:
@@ -281,7 +290,8 @@ def evaluate_sfm(
     extra_args: list[str] | None = None,
 ) -> dict:
     """Run every method on every sequence (in turn, same pairs scheme); per sequence and overall
-    metrics (overall: the pairs of all sequences pooled)."""
+    metrics (overall: the pairs of all sequences pooled). ``extra_args``: more ``reconstruct``
+    options for the affineformer methods."""
     work_dir = Path(work_dir)
     sequential_overlap(pairs)  # a bad scheme fails before any reconstruction
     out: dict = {"pairs": pairs, "methods": {}}
@@ -311,5 +321,7 @@ def evaluate_sfm(
         reproj = float(np.mean(errs)) if errs else float("nan")
         overall = {**summarize(pooled, reg, n_img), "seconds": secs, "points": points,
                    "reprojection_error": reproj}
+        for key in sorted({k for r in per_seq.values() for k in r if k.startswith("seconds_")}):
+            overall[key] = float(sum(r.get(key, 0.0) for r in per_seq.values()))
         out["methods"][m] = {"overall": overall, "sequences": per_seq}
     return out

@@ -105,14 +105,21 @@ def write_database(
     return ids
 
 
-def verify_matches(database_path: str | Path, max_error: float = 4.0, min_inliers: int = 15) -> int:
-    """Run pycolmap's geometric verification on all matched pairs; returns the verified pair count."""
+def verify_matches(
+    database_path: str | Path, max_error: float = 4.0, min_inliers: int = 15, num_threads: int = -1
+) -> int:
+    """Run pycolmap's geometric verification on all matched pairs (``num_threads`` threads, -1: all);
+    returns the verified pair count."""
     pycolmap = import_pycolmap()
     options = pycolmap.TwoViewGeometryOptions()
     options.ransac.max_error = float(max_error)
     options.min_num_inliers = int(min_inliers)
     options.ransac.random_seed = 0
-    pycolmap.geometric_verification(str(database_path), two_view_geometry_options=options)
+    verifier = pycolmap.GeometricVerifierOptions()
+    verifier.num_threads = int(num_threads)
+    pycolmap.geometric_verification(
+        str(database_path), verifier_options=verifier, two_view_geometry_options=options
+    )
     db = pycolmap.Database.open(str(database_path))
     try:
         return int(db.num_verified_image_pairs())

@@ -18,6 +18,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import time
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -126,8 +127,14 @@ def reconstruct_from_cache(
     quantum: float = 1.0,
     min_matches: int = 15,
     num_threads: int = -1,
+    timings: dict | None = None,
+    min_confidence: float = 0.0,
 ) -> tuple[MergedMatches, int, ReconstructionSummary]:
-    """Merge the cached pairs with at least ``min_matches``, write and verify the database, map.
+    """Merge the cached pairs with at least ``min_matches`` matches of confidence ``min_confidence``
+    or more, write and verify the database, map.
+
+    ``num_threads``: threads of COLMAP's verification and mapping (-1: all). ``timings``: if given,
+    receives the seconds of each stage (``merge``, ``database``, ``verification``, ``mapping``).
 
     Returns:
         (MergedMatches, number of verified pairs, ReconstructionSummary).
@@ -135,7 +142,8 @@ def reconstruct_from_cache(
     from .database import run_mapping, verify_matches, write_database  # imports pycolmap
 
     output_dir = Path(output_dir)
-    cached = load_all(pairs, output_dir / "matches", settings)
+    clock = StageClock(timings)
+    cached = [confident(pm, min_confidence) for pm in load_all(pairs, output_dir / "matches", settings)]
     loaded = [pm for pm in cached if len(pm.confidence) >= min_matches]
     merged = merge_matches(loaded, quantum=quantum)
     keep = {k: v for k, v in merged.matches.items() if len(v) >= min_matches}  # after one-to-one
@@ -147,9 +155,34 @@ def reconstruct_from_cache(
     )
     if len(used) < 2:
         raise UserError(f"no image pair has {min_matches} or more matches; nothing to reconstruct")
+    clock.lap("merge")
     write_pairs_file(output_dir / "pairs.txt", pairs)
     database = output_dir / "database.db"
     write_database(database, image_dir, merged, camera_mode=camera_mode)
-    verified = verify_matches(database, min_inliers=min_matches)
+    clock.lap("database")
+    verified = verify_matches(database, min_inliers=min_matches, num_threads=num_threads)
+    clock.lap("verification")
     summary = run_mapping(database, image_dir, output_dir / "sparse", num_threads=num_threads)
+    clock.lap("mapping")
     return merged, verified, summary
+
+
+def confident(pm: PairMatches, min_confidence: float) -> PairMatches:
+    """``pm`` with only its matches of confidence ``min_confidence`` or more (itself at 0)."""
+    if min_confidence <= 0:
+        return pm
+    keep = pm.confidence >= min_confidence
+    return PairMatches(pm.name0, pm.name1, pm.keypoints0[keep], pm.keypoints1[keep], pm.confidence[keep])
+
+
+class StageClock:
+    """Writes the seconds since the previous lap into ``timings[stage]`` (nothing when None)."""
+
+    def __init__(self, timings: dict | None) -> None:
+        self.timings, self.t = timings, time.perf_counter()
+
+    def lap(self, stage: str) -> None:
+        now = time.perf_counter()
+        if self.timings is not None:
+            self.timings[stage] = now - self.t
+        self.t = now

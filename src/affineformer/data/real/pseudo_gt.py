@@ -113,14 +113,17 @@ def sift_reconstruction(
     overlap: int = 12,
     quadratic_overlap: bool = True,
     mapping_threads: int | None = None,
+    timings: dict | None = None,
 ) -> Path:
     """COLMAP's own SIFT pipeline on the images of ``image_dir``: extraction, matching, incremental
     mapping with bundle adjustment. Returns the folder of the model with the most registered images
     (``work_dir/sparse/N``); arguments as for :func:`reconstruct`; ``overlap`` is the window of
     sequential matching (each image with the next ``overlap`` images) and ``quadratic_overlap``
     COLMAP's extension of it to the images ``2^k`` further on; ``mapping_threads``: threads of the
-    mapping alone (default ``num_threads``)."""
+    mapping alone (default ``num_threads``); ``timings``: if given, receives the seconds of
+    ``extraction``, ``matching`` (with COLMAP's verification) and ``mapping``."""
     from ...sfm.database import import_pycolmap
+    from ...sfm.pipeline import StageClock
 
     pycolmap = import_pycolmap()
     image_dir, work = Path(image_dir), Path(work_dir)
@@ -132,6 +135,7 @@ def sift_reconstruction(
     if len(names) < 2:
         raise UserError(f"{image_dir}: need at least two images to reconstruct, found {len(names)}")
     pycolmap.set_random_seed(seed)
+    lap = StageClock(timings).lap
     reader = pycolmap.ImageReaderOptions()
     reader.camera_model = CAMERA_MODEL
     if K is not None:  # COLMAP's pixel origin is the corner of the first pixel: +0.5
@@ -152,6 +156,7 @@ def sift_reconstruction(
         extraction_options=extraction,
         device=pycolmap.Device.cpu,
     )
+    lap("extraction")
     matching_options = pycolmap.FeatureMatchingOptions()
     matching_options.num_threads = num_threads
     if matching == "exhaustive":
@@ -165,6 +170,7 @@ def sift_reconstruction(
         )
     else:
         raise ValueError(f"unknown matching {matching!r}")
+    lap("matching")
     options = pycolmap.IncrementalPipelineOptions()
     options.num_threads = num_threads if mapping_threads is None else int(mapping_threads)
     options.random_seed = seed
@@ -173,6 +179,7 @@ def sift_reconstruction(
         options.ba_refine_principal_point = False
         options.ba_refine_extra_params = False
     models = pycolmap.incremental_mapping(db, image_dir, work / "sparse", options)
+    lap("mapping")
     if not models:
         raise UserError(f"{image_dir}: COLMAP registered no model")
     best = max(models, key=lambda k: models[k].num_reg_images())

@@ -1,0 +1,160 @@
+#!/usr/bin/env python3
+"""Decide ``affineformer reconstruct``'s defaults (issue 19) on validation sequences, under the rule
+of docs/design.md "SfM defaults".
+
+    python scripts/validate_sfm_defaults.py [--families room,street,plaza] [--frames 40]
+        [--seed 777] [--weights default] [--output runs/sfm-defaults] [--only-combined ARGS]
+
+Renders the sequences of stream ``--seed`` (never the benchmark's 150004), then runs ``reconstruct``
+with its current defaults and with each candidate of :data:`CANDIDATES` on every sequence, and
+COLMAP's SIFT pipeline for reference. Candidates whose matches are the defaults' (they change only
+what happens after matching) reuse the defaults' match cache, and their end-to-end time counts the
+matching of the run that made it. One line per candidate (pooled pairwise AUC@5/10/20, median
+rotation error, registered images, seconds end to end), then one verdict line per candidate and
+the combination the rule adopts. ``--only-combined "ARGS"`` runs the defaults and one candidate of
+those options only (the rule's check of the combination).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import shutil
+import sys
+from pathlib import Path
+
+#: name -> (reconstruct options, kind); "accuracy" candidates must gain AUC@5, "speed" ones must
+#: save time at (almost) the same AUC@5 (docs/design.md "SfM defaults").
+CANDIDATES: dict[str, tuple[list[str], str]] = {
+    "refine-tracks-1": (["--refine-tracks", "1"], "accuracy"),
+    "min-confidence-0.8": (["--min-confidence", "0.8"], "accuracy"),
+    "prewarp-none": (["--prewarp", "none"], "speed"),
+}
+#: reconstruct options that act after matching: a run differing from another only in these can
+#: reuse its match cache.
+AFTER_MATCHING = {"--refine-tracks", "--min-confidence", "--quantum", "--min-matches", "--colmap-threads"}
+MIN_GAIN = 1.0        # accuracy: pooled AUC@5 at least this much higher
+SPEED_SLACK = 0.5     # speed: pooled AUC@5 at most this much lower
+MIN_SAVING = 0.10     # speed: end-to-end time at least this share lower
+
+
+def matching_options(options: list[str]) -> tuple[str, ...]:
+    """The options of ``options`` that change the matches (flag and value pairs)."""
+    out, k = [], 0
+    while k < len(options):
+        flag = options[k]
+        has_value = k + 1 < len(options) and not options[k + 1].startswith("--")
+        if flag not in AFTER_MATCHING:
+            out += options[k : k + 1 + has_value]
+        k += 1 + has_value
+    return tuple(out)
+
+
+def verdict(base: dict, cand: dict, kind: str) -> tuple[bool, str]:
+    """Whether a candidate passes the rule against the defaults. ``base`` / ``cand``: ``{"auc@5",
+    "seconds"}`` pooled over the validation sequences."""
+    eps = 1e-9  # the bounds are inclusive; keep float rounding from deciding them
+    gain = cand["auc@5"] - base["auc@5"] + eps
+    saving = 1.0 - cand["seconds"] / base["seconds"] + eps
+    if kind == "accuracy":
+        ok = gain >= MIN_GAIN
+        need = f"AUC@5 >= +{MIN_GAIN:g}"
+    else:
+        ok = gain >= -SPEED_SLACK and saving >= MIN_SAVING
+        need = f"AUC@5 >= -{SPEED_SLACK:g} and time >= {MIN_SAVING:.0%} lower"
+    line = (f"AUC@5 {base['auc@5']:.1f} -> {cand['auc@5']:.1f} ({gain:+.1f}), seconds {base['seconds']:.0f} "
+            f"-> {cand['seconds']:.0f} ({-saving:+.0%}); needs {need}: {'pass' if ok else 'FAIL'}")
+    return ok, line
+
+
+def combine(passed: list[str]) -> list[str]:
+    """The options of the passing candidates together (candidates set disjoint options)."""
+    return [opt for name in passed for opt in CANDIDATES[name][0]]
+
+
+def run_variant(seq, work: Path, options: list[str], match_dirs: dict) -> tuple[dict, dict, float]:
+    """``reconstruct`` with ``options`` on ``seq`` in ``work``; the match cache of an earlier run with
+    the same matching options is copied in first. Returns (poses, stats, end-to-end seconds)."""
+    from affineformer.evaluation import sfm
+
+    key = matching_options(options)
+    if work.exists():
+        shutil.rmtree(work)
+    reused = match_dirs.get(key)
+    if reused is not None:
+        shutil.copytree(reused[0] / "matches", work / "matches")
+    poses, stats = sfm.run_affineformer(seq, work, "sequential:5", options)
+    own = sum(v for k, v in stats.items() if k.startswith("seconds_") and k != "seconds_matching")
+    matching = reused[1] if reused is not None else stats.get("seconds_matching", 0.0)
+    if reused is None:
+        match_dirs[key] = (work, matching)
+    return poses, stats, own + matching
+
+
+def pooled(seqs, results: dict) -> dict:
+    from affineformer.evaluation import sfm
+
+    rows, reg, n, secs = [], 0, 0, 0.0
+    for seq in seqs:
+        poses, _, seconds = results[seq.name]
+        rows += sfm.pairwise_errors(seq.poses(), poses)
+        reg, n, secs = reg + len(set(poses) & set(seq.names)), n + len(seq.names), secs + seconds
+    return {**sfm.summarize(rows, reg, n), "seconds": secs}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--families", default="room,street,plaza")
+    ap.add_argument("--frames", type=int, default=40)
+    ap.add_argument("--seed", type=int, default=777)
+    ap.add_argument("--weights", default="default")
+    ap.add_argument("--cache-dir", default="~/.cache/affineformer/sfm")
+    ap.add_argument("--output", default="runs/sfm-defaults")
+    ap.add_argument("--no-sift", action="store_true", help="skip COLMAP's SIFT reference")
+    ap.add_argument("--only-combined", default=None, metavar="ARGS")
+    args = ap.parse_args(argv)
+    from affineformer.errors import UserError
+    from affineformer.evaluation import sfm
+
+    if args.seed == sfm.SFM_SEED:
+        raise UserError(f"stream {sfm.SFM_SEED} is the benchmark's: choose defaults on another")
+    candidates = dict(CANDIDATES)
+    if args.only_combined is not None:
+        candidates = {"combined": (shlex.split(args.only_combined), "accuracy")}
+    seqs = [sfm.render_sequence(f, args.cache_dir, seed=args.seed, n_frames=args.frames)
+            for f in args.families.split(",")]
+    out = Path(args.output)
+    out.mkdir(parents=True, exist_ok=True)
+    common = ["--weights", args.weights]
+    variants = {"defaults": []} | {name: opts for name, (opts, _) in candidates.items()}
+    results: dict = {name: {} for name in variants}
+    for seq in seqs:
+        match_dirs: dict = {}
+        for name, opts in variants.items():
+            results[name][seq.name] = run_variant(seq, out / seq.name / name, common + opts, match_dirs)
+            print(f"{seq.name} {name}: {pooled([seq], {seq.name: results[name][seq.name]})}", flush=True)
+        if not args.no_sift:
+            poses, stats = sfm.run_colmap_sift(seq, out / seq.name, "sequential:5")
+            seconds = sum(v for k, v in stats.items() if k.startswith("seconds_"))
+            results.setdefault("colmap-sift", {})[seq.name] = (poses, stats, seconds)
+    summary = {name: pooled(seqs, res) for name, res in results.items()}
+    print(f"stream {args.seed}, {', '.join(s.name for s in seqs)}, {args.frames} frames, sequential:5")
+    cols = ("auc@5", "auc@10", "auc@20", "med.rot", "reg", "seconds")
+    print(f"{'variant':20s} " + " ".join(f"{c:>7s}" for c in cols))
+    for name, r in summary.items():
+        print(f"{name:20s} {r['auc@5']:7.1f} {r['auc@10']:7.1f} {r['auc@20']:7.1f} {r['median_rot']:7.2f} "
+              f"{r['registered']:3d}/{r['images']:3d} {r['seconds']:7.0f}")
+    passed = []
+    for name, (_, kind) in candidates.items():
+        ok, line = verdict(summary["defaults"], summary[name], kind)
+        print(f"{name} ({kind}): {line}")
+        passed += [name] if ok else []
+    if args.only_combined is None:
+        print("adopt: " + (" ".join(combine(passed)) if passed else "nothing (the defaults stay)"))
+    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
