@@ -86,19 +86,30 @@ def fine_map(model, image: np.ndarray, device, precision: str):
 
 def track_table(rec) -> list[list[tuple[int, int]]]:
     """Per 3D point of ``rec`` (pycolmap Reconstruction) with at least two observations, its
-    observations ``(image_id, point2D_idx)``, the reference (smallest reprojection error) first."""
+    observations ``(image_id, point2D_idx)``, the reference (smallest reprojection error) first.
+
+    The reprojection errors are computed per image in one batched projection (not per observation:
+    a 40-frame semi-dense model holds about 400 k observations)."""
+    errors: dict[tuple[int, int], float] = {}
+    for iid in rec.reg_image_ids():
+        im = rec.images[iid]
+        idxs = [int(i) for i in im.get_observation_point2D_idxs()]
+        if not idxs:
+            continue
+        points2D = im.points2D
+        obs = [points2D[i] for i in idxs]
+        xy = np.array([o.xy for o in obs], np.float64)
+        xyz = np.array([rec.points3D[o.point3D_id].xyz for o in obs], np.float64)
+        T = np.asarray(im.cam_from_world().matrix(), np.float64)  # (3, 4)
+        cam = xyz @ T[:, :3].T + T[:, 3]
+        proj = np.asarray(rec.cameras[im.camera_id].img_from_cam(cam, check_cheirality=False), np.float64)
+        errors.update(zip(((iid, i) for i in idxs), np.linalg.norm(proj - xy, axis=1).tolist(), strict=True))
     tracks = []
     for pid in sorted(rec.points3D):
-        p = rec.points3D[pid]
-        obs = [(int(e.image_id), int(e.point2D_idx)) for e in p.track.elements]
+        obs = [(int(e.image_id), int(e.point2D_idx)) for e in rec.points3D[pid].track.elements]
         if len(obs) < 2:
             continue
-        errs = []
-        for iid, idx in obs:
-            im = rec.images[iid]
-            proj = rec.cameras[im.camera_id].img_from_cam(im.cam_from_world() * p.xyz)
-            errs.append(float(np.linalg.norm(np.asarray(proj) - np.asarray(im.points2D[idx].xy))))
-        k = int(np.argmin(errs))
+        k = int(np.argmin([errors.get(o, np.inf) for o in obs]))
         tracks.append([obs[k]] + obs[:k] + obs[k + 1:])
     return tracks
 
@@ -143,8 +154,9 @@ def refine_reconstruction(rec, matcher, image_dir, rounds: int = 1) -> Refinemen
             for iid, idx in t[1:]:
                 groups[(ref_iid, iid)].append((ref_idx, iid, idx))
         for (ref_iid, iid), items in groups.items():
-            ref_xy = np.array([rec.images[ref_iid].points2D[r].xy for r, _, _ in items])
-            tgt_xy = np.array([rec.images[iid].points2D[i].xy for _, _, i in items])
+            ref_points, tgt_points = rec.images[ref_iid].points2D, rec.images[iid].points2D
+            ref_xy = np.array([ref_points[r].xy for r, _, _ in items])
+            tgt_xy = np.array([tgt_points[i].xy for _, _, i in items])
             with torch.inference_mode(), autocast(matcher.precision, matcher.device):
                 new = refine_to_reference(model, fmap(ref_iid), fmap(iid), to_net(ref_iid, ref_xy),
                                           to_net(iid, tgt_xy)).float().cpu().numpy()
