@@ -90,11 +90,15 @@ def build_model(variant: str = "light", weights: str | os.PathLike | None = "def
     return model.eval()
 
 
+def matcher_fields(defaults: dict) -> dict:
+    """The matcher-layer entries (:data:`MATCHER_INFERENCE_FIELDS`) of a dict of inference defaults."""
+    return {k: v for k, v in defaults.items() if k in MATCHER_INFERENCE_FIELDS}
+
+
 def matcher_defaults(path: str | os.PathLike | None) -> dict:
     """The matcher-layer inference defaults (:data:`MATCHER_INFERENCE_FIELDS`) of the weights file at
     ``path`` ({} for None, random weights, or a file without them)."""
-    defaults = read_inference_defaults(path) if path is not None else {}
-    return {k: v for k, v in defaults.items() if k in MATCHER_INFERENCE_FIELDS}
+    return matcher_fields(read_inference_defaults(path) if path is not None else {})
 
 
 def save_weights(

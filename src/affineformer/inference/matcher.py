@@ -208,7 +208,7 @@ class Matcher:
         import torch
 
         from ..runtime import resolve_device, resolve_precision
-        from ..weights import MATCHER_INFERENCE_FIELDS, build_model, matcher_defaults, resolve_weights
+        from ..weights import build_model, matcher_defaults, matcher_fields, resolve_weights
 
         if max_size is not None and max_size != 0 and max_size < 8:
             raise UserError(f"max_size must be 0 (no resizing) or at least 8 px, got {max_size}")
@@ -243,7 +243,7 @@ class Matcher:
                 network.with_threshold(threshold)
             self.model = network
             variant = network.variant
-            defaults = {k: v for k, v in network.inference_defaults.items() if k in MATCHER_INFERENCE_FIELDS}
+            defaults = matcher_fields(network.inference_defaults)
         else:
             self.precision = resolve_precision(precision, self.device)
             overrides = {} if threshold is None else {"match_threshold": float(threshold)}
