@@ -169,7 +169,7 @@ def run_sfm(args: argparse.Namespace) -> int:
     results["seed"] = args.seed
     keys = ("auc@5", "auc@10", "auc@20", "median_rot", "median_trans", "registered", "points",
             "reprojection_error", "seconds")
-    header = f"{'sequence':10s} {'method':13s} " + " ".join(f"{k[:10]:>10s}" for k in keys)
+    header = f"{'sequence':10s} {'method':22s} " + " ".join(f"{k[:10]:>10s}" for k in keys)
     print(f"sfm ({args.benchmark}, stream {args.seed}), {len(sequences)} sequences of {args.frames} frames "
           f"at {w}x{h}, pairs {args.pairs}" + (f", reconstruct {args.reconstruct_args}" if extra else ""))
     print(header + "\n" + "-" * len(header))
@@ -184,7 +184,7 @@ def run_sfm(args: argparse.Namespace) -> int:
                     cells.append(f"{row['registered']}/{row['images']}")
                 else:
                     cells.append(f"{v:.2f}" if k in ("reprojection_error",) else f"{v:.1f}")
-            print(f"{seq:10s} {m:13s} " + " ".join(f"{c:>10s}" for c in cells))
+            print(f"{seq:10s} {m:22s} " + " ".join(f"{c:>10s}" for c in cells))
     for m in methods:
         stages = {k[len("seconds_"):]: v for k, v in results["methods"][m]["overall"].items()
                   if k.startswith("seconds_")}
@@ -240,7 +240,8 @@ def register(subparsers) -> None:
     )
     sfm.add_argument("--benchmark", default="synthetic", choices=("synthetic",))
     sfm.add_argument("--methods", default="affineformer,colmap-sift",
-                     help="comma-separated: affineformer, affineformer-refined (with --refine-tracks 1), "
+                     help="comma-separated: affineformer (reconstruct's defaults), affineformer-refined / "
+                     "affineformer-unrefined (--refine-tracks 1 / 0), "
                      "colmap-sift (default: affineformer,colmap-sift)")
     sfm.add_argument("--families", default=",".join(SFM_FAMILIES_DEFAULT),
                      help="scene families, one sequence each (default: room,clutter,street,plaza)")

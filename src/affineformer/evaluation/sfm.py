@@ -38,9 +38,14 @@ SFM_SEED = 150_004
 SFM_FAMILIES = ("room", "clutter", "street", "plaza")
 SFM_FRAMES = 40
 SFM_SIZE = (640, 480)
-SFM_METHODS = ("affineformer", "affineformer-refined", "colmap-sift")
-#: ``reconstruct`` options of each affineformer method (beyond the pairs and the camera mode).
-AFFINEFORMER_OPTIONS = {"affineformer": [], "affineformer-refined": ["--refine-tracks", "1"]}
+SFM_METHODS = ("affineformer", "affineformer-refined", "affineformer-unrefined", "colmap-sift")
+#: ``reconstruct`` options of each affineformer method (beyond the pairs and the camera mode): its
+#: defaults, and with the track refinement on and off whatever the default is.
+AFFINEFORMER_OPTIONS = {
+    "affineformer": [],
+    "affineformer-refined": ["--refine-tracks", "1"],
+    "affineformer-unrefined": ["--refine-tracks", "0"],
+}
 #: COLMAP threads of every stage of every method (SIFT extraction and matching, geometric verification,
 #: mapping): one. Two multithreaded runs of an 8-frame sequence differed by up to 50 AUC@5 points, one
 #: mapping thread alone still left 0.13 between two runs; every COLMAP stage on one thread repeats
