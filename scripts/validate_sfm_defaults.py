@@ -3,7 +3,7 @@
 of docs/design.md "SfM defaults".
 
     python scripts/validate_sfm_defaults.py [--families room,street,plaza] [--frames 40]
-        [--seed 777] [--weights default] [--output runs/sfm-defaults] [--only-combined ARGS]
+        [--seed 777] [--weights default] [--output runs/sfm-defaults] [--only-combined ARGS] [--size WxH]
 
 Renders the sequences of stream ``--seed`` (never the benchmark's 150004), then runs ``reconstruct``
 with its current defaults and with each candidate of :data:`CANDIDATES` on every sequence, and
@@ -81,13 +81,14 @@ def run_variant(seq, work: Path, options: list[str], match_dirs: dict) -> tuple[
     key = matching_options(options)
     if work.exists():
         shutil.rmtree(work)
+    work.parent.mkdir(parents=True, exist_ok=True)
     reused = match_dirs.get(key)
     if reused is not None:
         shutil.copytree(reused[0] / "matches", work / "matches")
     poses, stats = sfm.run_affineformer(seq, work, "sequential:5", options)
     own = sum(v for k, v in stats.items() if k.startswith("seconds_") and k != "seconds_matching")
     matching = reused[1] if reused is not None else stats.get("seconds_matching", 0.0)
-    if reused is None:
+    if reused is None and (work / "matches").is_dir():
         match_dirs[key] = (work, matching)
     return poses, stats, own + matching
 
@@ -107,6 +108,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--families", default="room,street,plaza")
     ap.add_argument("--frames", type=int, default=40)
+    ap.add_argument("--size", default="640x480", help="WxH (the rule's runs: 640x480)")
     ap.add_argument("--seed", type=int, default=777)
     ap.add_argument("--weights", default="default")
     ap.add_argument("--cache-dir", default="~/.cache/affineformer/sfm")
@@ -122,7 +124,8 @@ def main(argv: list[str] | None = None) -> int:
     candidates = dict(CANDIDATES)
     if args.only_combined is not None:
         candidates = {"combined": (shlex.split(args.only_combined), "accuracy")}
-    seqs = [sfm.render_sequence(f, args.cache_dir, seed=args.seed, n_frames=args.frames)
+    size = tuple(int(v) for v in args.size.lower().split("x"))
+    seqs = [sfm.render_sequence(f, args.cache_dir, seed=args.seed, n_frames=args.frames, size=size)
             for f in args.families.split(",")]
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
