@@ -166,7 +166,10 @@ def test_reconstruct_shards_resume_and_database(tmp_path, capsys):
         shift = np.array([[1.0, 0, 4.0 * k], [0, 1.0, 2.0 * k]])
         cv2.imwrite(str(imgs / f"v{k}.png"), cv2.warpAffine(base, shift, (128, 96)))
     out = tmp_path / "out"
-    common = ["reconstruct", str(imgs), str(out), *FAST, "--quiet", "--min-matches", "4"]
+    # random weights give uncalibrated low scores: no confidence floor (reconstruct's default is 0.8)
+    common = [
+        "reconstruct", str(imgs), str(out), *FAST, "--quiet", "--min-matches", "4", "--min-confidence", "0",
+    ]
     assert main([*common, "--shard", "0/2"]) == 0
     assert "shard 0/2: matched 2 pair(s), 0 already cached" in capsys.readouterr().out
     assert len(list((out / "matches").glob("*.npz"))) == 2  # pairs 0 and 2 of 3

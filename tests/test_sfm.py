@@ -351,3 +351,16 @@ def test_reconstruct_turns_the_overlap_check_off_unless_asked(tmp_path):
             run(args)
         assert args.min_verified == expected
         assert f'"min_verified": {expected}' in matcher_settings(args)
+
+
+def test_reconstruct_has_its_own_confidence_floor():
+    """docs/design.md "SfM defaults": ``reconstruct`` keeps matches of calibrated confidence 0.8 or
+    more unless told otherwise; ``match`` keeps them all."""
+    from affineformer import cli
+    from affineformer.commands.reconstruct import MIN_CONFIDENCE
+
+    parser = cli.build_parser()
+    assert MIN_CONFIDENCE == 0.8
+    assert parser.parse_args(["reconstruct", "a", "b"]).min_confidence == MIN_CONFIDENCE
+    assert parser.parse_args(["reconstruct", "a", "b", "--min-confidence", "0"]).min_confidence == 0.0
+    assert parser.parse_args(["match", "a.png", "b.png", "-o", "m.npz"]).min_confidence == 0.0

@@ -50,7 +50,9 @@ def test_reconstruct_with_track_refinement(tmp_path, capsys):
     non-reference observations, bundle adjustment keeps every camera the mapping registered (5 or 6
     here), and the benchmark reads the refined model (its poses against the ground truth)."""
     seq = sfm.render_sequence("room", tmp_path / "cache", n_frames=6, size=(192, 144))
-    poses, stats = sfm.run_affineformer(seq, tmp_path / "work", "sequential:2", ["--refine-tracks", "1"])
+    # every match (reconstruct's default floor of 0.8 leaves too few on frames this small to register 5)
+    options = ["--refine-tracks", "1", "--min-confidence", "0"]
+    poses, stats = sfm.run_affineformer(seq, tmp_path / "work", "sequential:2", options)
     out = capsys.readouterr().out
     line = next(ln for ln in out.splitlines() if ln.startswith("refined "))
     moved, total = (int(v) for v in line.split()[1:4:2])

@@ -20,6 +20,11 @@ for the others). Needs pycolmap (pip install 'affineformer[sfm]').
 """
 
 
+#: ``reconstruct``'s confidence floor (docs/design.md "SfM defaults": +15.1 pooled AUC@5 on the
+#: validation sequences; the sky matches that bent outdoor reconstructions lie below it).
+MIN_CONFIDENCE = 0.8
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     from .match import add_matcher_arguments
 
@@ -61,6 +66,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--min-matches", type=int, default=15, help="pairs with fewer matches are ignored (default 15)"
     )
     add_matcher_arguments(p)
+    for action in p._actions:  # reconstruct's own validated default (docs/design.md "SfM defaults")
+        if action.dest == "min_confidence":
+            action.default = MIN_CONFIDENCE
+            action.help = (
+                "keep matches of calibrated confidence at least P (default "
+                f"{MIN_CONFIDENCE:g}, chosen on validation sequences; applied to the cached matches)"
+            )
     p.add_argument(
         "--colmap-threads", type=int, default=-1, metavar="N",
         help="threads of COLMAP's geometric verification and mapping (default -1: all)",
