@@ -254,20 +254,10 @@ def test_first_pass_at_reduced_resolution(rotated_pair):
         Matcher("light", weights=None, device="cpu", first_pass_scale=0.0)
 
 
-def _calibration_script():
-    import importlib.util
-
-    path = Path(__file__).resolve().parents[1] / "scripts" / "calibrate_inference.py"
-    spec = importlib.util.spec_from_file_location("calibrate_inference", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_calibration_rule_for_the_threshold_and_the_prewarp():
+def test_calibration_rule_for_the_threshold_and_the_prewarp(load_script):
     """``choose``: the threshold / passes among the rows without prewarp, then a prewarp mode only if it
     beats "none" by a point without losing homography AUC@10px or more than 2 points of pose AUC@10."""
-    choose = _calibration_script().choose
+    choose = load_script("calibrate_inference").choose
 
     def row(hom5, hom10, pose10):
         return ((hom5 + pose10) / 2, {"auc@5px": hom5, "auc@10px": hom10}, {"auc@10": pose10})
@@ -328,15 +318,10 @@ def test_gate_accepts_the_homography_of_a_planar_pair():
     assert prewarp.explained_share(T, k0, k1, inliers) > 0.95
 
 
-def test_first_pass_rule():
+def test_first_pass_rule(load_script):
     """``scripts/validate_first_pass.py``'s verdict: time saved over all pairs (weighted by their number)
     and the per-set accuracy bounds of docs/design.md."""
-    import importlib.util
-
-    path = Path(__file__).resolve().parents[1] / "scripts" / "validate_first_pass.py"
-    spec = importlib.util.spec_from_file_location("validate_first_pass", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_script("validate_first_pass")
 
     def rows(real, rendered, hom, times):
         sets = (("real-val", "auc@10", real, 75), ("rendered-777", "auc@10", rendered, 48),

@@ -268,14 +268,8 @@ def test_all_means_the_evaluation_splits():
     assert [s.name for s in scenes_of("train")] == [TRAIN_SCENE]
 
 
-def test_validate_weights_rule():
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "scripts" / "validate_weights.py"
-    spec = importlib.util.spec_from_file_location("validate_weights", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+def test_validate_weights_rule(load_script):
+    mod = load_script("validate_weights")
 
     def res(real, rendered, hom):
         return {"real-val": {"auc@10": real}, "rendered-777": {"auc@10": rendered},

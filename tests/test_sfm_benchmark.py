@@ -132,21 +132,10 @@ def test_eval_command_defaults_match_the_benchmark():
     assert eval_cmd.SFM_FAMILIES_DEFAULT == sfm.SFM_FAMILIES
 
 
-def _sfm_defaults_script():
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "scripts" / "validate_sfm_defaults.py"
-    spec = importlib.util.spec_from_file_location("validate_sfm_defaults", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_sfm_defaults_rule():
+def test_sfm_defaults_rule(load_script):
     """docs/design.md "SfM defaults": an accuracy candidate needs +1.0 pooled AUC@5; a speed candidate
     at most -0.5 and at least 10 % less time; runs that differ only after matching share the matches."""
-    script = _sfm_defaults_script()
+    script = load_script("validate_sfm_defaults")
     base = {"auc@5": 50.0, "seconds": 200.0}
     assert script.verdict(base, {"auc@5": 51.0, "seconds": 400.0}, "accuracy")[0]
     assert not script.verdict(base, {"auc@5": 50.9, "seconds": 100.0}, "accuracy")[0]
