@@ -49,8 +49,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def add_matcher_arguments(p: argparse.ArgumentParser) -> None:
-    """Options shared by ``match`` and ``reconstruct``."""
+def add_matcher_arguments(
+    p: argparse.ArgumentParser, min_confidence: float = 0.0, min_confidence_note: str = ""
+) -> None:
+    """Options shared by ``match`` and ``reconstruct``; ``min_confidence``: the command's default floor
+    (``min_confidence_note``: why, for the help)."""
     p.add_argument("--variant", choices=("light", "full"), default="light", help="model size (default light)")
     p.add_argument(
         "--weights",
@@ -73,10 +76,11 @@ def add_matcher_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--min-confidence",
         type=float,
-        default=0.0,
+        default=float(min_confidence),
         metavar="P",
         help="keep matches whose confidence is at least P; with calibrated weights (docs/weights.md) "
-        "the confidence is the share of such matches that was correct on validation pairs (default 0)",
+        "the confidence is the share of such matches that was correct on validation pairs "
+        f"(default {min_confidence:g}{min_confidence_note})",
     )
     p.add_argument(
         "--min-verified",

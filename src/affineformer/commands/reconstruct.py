@@ -65,14 +65,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--min-matches", type=int, default=15, help="pairs with fewer matches are ignored (default 15)"
     )
-    add_matcher_arguments(p)
-    for action in p._actions:  # reconstruct's own validated default (docs/design.md "SfM defaults")
-        if action.dest == "min_confidence":
-            action.default = MIN_CONFIDENCE
-            action.help = (
-                "keep matches of calibrated confidence at least P (default "
-                f"{MIN_CONFIDENCE:g}, chosen on validation sequences; applied to the cached matches)"
-            )
+    add_matcher_arguments(
+        p, MIN_CONFIDENCE, ", chosen on validation sequences, docs/design.md 'SfM defaults'; applied to the "
+        "cached matches",
+    )
     p.add_argument(
         "--colmap-threads", type=int, default=-1, metavar="N",
         help="threads of COLMAP's geometric verification and mapping (default -1: all)",
@@ -92,12 +88,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import sys
-    import time
     from pathlib import Path
 
     from ..errors import UserError
     from ..sfm import list_images, make_pairs, parse_shard, shard_pairs
-    from ..sfm.pipeline import match_pairs, reconstruct_from_cache
+    from ..sfm.pipeline import StageClock, match_pairs, reconstruct_from_cache
 
     if getattr(args, "min_verified", None) is None:
         # COLMAP verifies every pair itself (15 inliers); a pair-level overlap check tuned for two-view
@@ -128,9 +123,9 @@ def run(args: argparse.Namespace) -> int:
     if not args.merge:
         todo = shard_pairs(pairs, *parse_shard(args.shard)) if args.shard else pairs
         match_fn = PairMatcher(args, images)
-        t0 = time.perf_counter()
+        clock = StageClock(timings)
         new, cached = match_pairs(todo, match_fn, cache, settings, progress=not args.quiet)
-        timings["matching"] = time.perf_counter() - t0
+        clock.lap("matching")
         where = f"shard {args.shard}: " if args.shard else ""
         m = match_fn.matcher  # None when every pair came from the cache
         how = "" if m is None else f" on {m.device.type} ({m.precision})"
@@ -171,10 +166,10 @@ def run(args: argparse.Namespace) -> int:
         return 1
     print(f"{summary}; model in {summary.path}")
     if args.refine_tracks > 0:
-        t0 = time.perf_counter()
+        clock = StageClock(timings)
         with colmap_log(verbose=not args.quiet):
             refine_model(args, images, summary.path, match_fn if not args.merge else None)
-        timings["refinement"] = time.perf_counter() - t0
+        clock.lap("refinement")
     write_timings(output, timings)
     print("seconds: " + ", ".join(f"{k} {v:.1f}" for k, v in timings.items()))
     return 0
