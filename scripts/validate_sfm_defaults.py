@@ -4,10 +4,12 @@ of docs/design.md "SfM defaults".
 
     python scripts/validate_sfm_defaults.py [--families room,street,plaza] [--frames 40]
         [--seed 777] [--weights default] [--output runs/sfm-defaults] [--only-combined ARGS] [--size WxH]
+        [--round N]
 
 Renders the sequences of stream ``--seed`` (never the benchmark's 150004), then runs ``reconstruct``
-with its current defaults and with each candidate of :data:`CANDIDATES` on every sequence, and
-COLMAP's SIFT pipeline for reference. Candidates whose matches are the defaults' (they change only
+with its current defaults and with each candidate of :data:`ROUNDS` on every sequence, and
+COLMAP's SIFT pipeline for reference (the candidates of ``--round``, default the latest).
+Candidates whose matches are the defaults' (they change only
 what happens after matching) reuse the defaults' match cache, and their end-to-end time counts the
 matching of the run that made it. One line per candidate (pooled pairwise AUC@5/10/20, median
 rotation error, registered images, seconds end to end), then one verdict line per candidate and
@@ -24,13 +26,23 @@ import shutil
 import sys
 from pathlib import Path
 
-#: name -> (reconstruct options, kind); "accuracy" candidates must gain AUC@5, "speed" ones must
-#: save time at (almost) the same AUC@5 (docs/design.md "SfM defaults").
-CANDIDATES: dict[str, tuple[list[str], str]] = {
-    "refine-tracks-1": (["--refine-tracks", "1"], "accuracy"),
-    "min-confidence-0.8": (["--min-confidence", "0.8"], "accuracy"),
-    "prewarp-none": (["--prewarp", "none"], "speed"),
+#: round -> name -> (reconstruct options, kind); "accuracy" candidates must gain AUC@5, "speed" ones
+#: must save time at (almost) the same AUC@5 (docs/design.md "SfM defaults", rounds 1 and 2). Round 2
+#: runs on the defaults that round 1 adopted (``--min-confidence 0.8``).
+ROUNDS: dict[int, dict[str, tuple[list[str], str]]] = {
+    1: {
+        "refine-tracks-1": (["--refine-tracks", "1"], "accuracy"),
+        "min-confidence-0.8": (["--min-confidence", "0.8"], "accuracy"),
+        "prewarp-none": (["--prewarp", "none"], "speed"),
+    },
+    2: {
+        "refine-tracks-1": (["--refine-tracks", "1"], "accuracy"),
+        "quantum-4-refine": (["--quantum", "4", "--refine-tracks", "1"], "accuracy"),
+        "quantum-8-refine": (["--quantum", "8", "--refine-tracks", "1"], "accuracy"),
+        "prewarp-none": (["--prewarp", "none"], "accuracy"),
+    },
 }
+CANDIDATES = ROUNDS[1]
 #: reconstruct options that act after matching: a run differing from another only in these can
 #: reuse its match cache.
 AFTER_MATCHING = {"--refine-tracks", "--min-confidence", "--quantum", "--min-matches", "--colmap-threads"}
@@ -68,9 +80,21 @@ def verdict(base: dict, cand: dict, kind: str) -> tuple[bool, str]:
     return ok, line
 
 
-def combine(passed: list[str]) -> list[str]:
-    """The options of the passing candidates together (candidates set disjoint options)."""
-    return [opt for name in passed for opt in CANDIDATES[name][0]]
+def flags(options: list[str]) -> set[str]:
+    return {o for o in options if o.startswith("--")}
+
+
+def combine(passed: list[str], candidates: dict | None = None, summary: dict | None = None) -> list[str]:
+    """The options of the passing candidates together. Passing candidates that set a common option
+    conflict: of those, the one with the highest pooled AUC@5 in ``summary`` is kept (ties: the one
+    listed first)."""
+    candidates = CANDIDATES if candidates is None else candidates
+    ranked = sorted(passed, key=lambda n: -(summary[n]["auc@5"] if summary else 0.0))
+    kept: list[str] = []
+    for name in ranked:
+        if not any(flags(candidates[name][0]) & flags(candidates[k][0]) for k in kept):
+            kept.append(name)
+    return [opt for name in passed if name in kept for opt in candidates[name][0]]
 
 
 def run_variant(seq, work: Path, options: list[str], match_dirs: dict) -> tuple[dict, dict, float]:
@@ -115,13 +139,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--output", default="runs/sfm-defaults")
     ap.add_argument("--no-sift", action="store_true", help="skip COLMAP's SIFT reference")
     ap.add_argument("--only-combined", default=None, metavar="ARGS")
+    ap.add_argument("--round", type=int, default=max(ROUNDS), choices=sorted(ROUNDS),
+                    help="the candidates of this round of the rule (default: the latest)")
     args = ap.parse_args(argv)
     from affineformer.errors import UserError
     from affineformer.evaluation import sfm
 
     if args.seed == sfm.SFM_SEED:
         raise UserError(f"stream {sfm.SFM_SEED} is the benchmark's: choose defaults on another")
-    candidates = dict(CANDIDATES)
+    candidates = dict(ROUNDS[args.round])
     if args.only_combined is not None:
         candidates = {"combined": (shlex.split(args.only_combined), "accuracy")}
     size = tuple(int(v) for v in args.size.lower().split("x"))
@@ -154,7 +180,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name} ({kind}): {line}")
         passed += [name] if ok else []
     if args.only_combined is None:
-        print("adopt: " + (" ".join(combine(passed)) if passed else "nothing (the defaults stay)"))
+        adopted = combine(passed, candidates, summary)
+        print("adopt: " + (" ".join(adopted) if passed else "nothing (the defaults stay)"))
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float))
     return 0
 

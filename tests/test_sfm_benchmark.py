@@ -148,3 +148,12 @@ def test_sfm_defaults_rule(load_script):
     assert script.matching_options(shipped + ["--prewarp", "none"]) == (*shipped, "--prewarp", "none")
     both = script.combine(["refine-tracks-1", "prewarp-none"])
     assert both == ["--refine-tracks", "1", "--prewarp", "none"]
+    # round 2: candidates that set a common option conflict, the higher pooled AUC@5 is kept
+    cands = script.ROUNDS[2]
+    summary = {"refine-tracks-1": {"auc@5": 60.0}, "quantum-8-refine": {"auc@5": 62.0},
+               "prewarp-none": {"auc@5": 55.0}}
+    adopted = script.combine(["refine-tracks-1", "quantum-8-refine", "prewarp-none"], cands, summary)
+    assert adopted == ["--quantum", "8", "--refine-tracks", "1", "--prewarp", "none"]
+    summary["refine-tracks-1"]["auc@5"] = 63.0
+    adopted = script.combine(["refine-tracks-1", "quantum-8-refine"], cands, summary)
+    assert adopted == ["--refine-tracks", "1"]
