@@ -41,11 +41,16 @@ ROUNDS: dict[int, dict[str, tuple[list[str], str]]] = {
         "quantum-8-refine": (["--quantum", "8", "--refine-tracks", "1"], "accuracy"),
         "prewarp-none": (["--prewarp", "none"], "accuracy"),
     },
+    3: {
+        "max-error-1.5": (["--max-error", "1.5"], "accuracy"),
+        "max-error-2": (["--max-error", "2"], "accuracy"),
+    },
 }
 CANDIDATES = ROUNDS[1]
 #: reconstruct options that act after matching: a run differing from another only in these can
 #: reuse its match cache.
-AFTER_MATCHING = {"--refine-tracks", "--min-confidence", "--quantum", "--min-matches", "--colmap-threads"}
+AFTER_MATCHING = {"--refine-tracks", "--min-confidence", "--quantum", "--min-matches", "--colmap-threads",
+                  "--max-error"}
 MIN_GAIN = 1.0        # accuracy: pooled AUC@5 at least this much higher
 SPEED_SLACK = 0.5     # speed: pooled AUC@5 at most this much lower
 MIN_SAVING = 0.10     # speed: end-to-end time at least this share lower
@@ -139,6 +144,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--output", default="runs/sfm-defaults")
     ap.add_argument("--no-sift", action="store_true", help="skip COLMAP's SIFT reference")
     ap.add_argument("--only-combined", default=None, metavar="ARGS")
+    ap.add_argument("--reuse", default=None, metavar="DIR",
+                    help="an earlier --output with the same weights: its defaults' matches are reused "
+                    "(their matching time counts)")
     ap.add_argument("--round", type=int, default=max(ROUNDS), choices=sorted(ROUNDS),
                     help="the candidates of this round of the rule (default: the latest)")
     args = ap.parse_args(argv)
@@ -160,6 +168,12 @@ def main(argv: list[str] | None = None) -> int:
     results: dict = {name: {} for name in variants}
     for seq in seqs:
         match_dirs: dict = {}
+        if args.reuse is not None:
+            earlier = Path(args.reuse) / seq.name / "defaults"
+            timing = earlier / "timings.json"
+            if (earlier / "matches").is_dir() and timing.is_file():
+                seconds = json.loads(timing.read_text()).get("matching", 0.0)
+                match_dirs[matching_options(common)] = (earlier, seconds)
         for name, opts in variants.items():
             results[name][seq.name] = run_variant(seq, out / seq.name / name, common + opts, match_dirs)
             print(f"{seq.name} {name}: {pooled([seq], {seq.name: results[name][seq.name]})}", flush=True)

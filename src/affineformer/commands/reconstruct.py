@@ -23,6 +23,9 @@ for the others). Needs pycolmap (pip install 'affineformer[sfm]').
 #: ``reconstruct``'s confidence floor (docs/design.md "SfM defaults": +15.1 pooled AUC@5 on the
 #: validation sequences; the sky matches that bent outdoor reconstructions lie below it).
 MIN_CONFIDENCE = 0.8
+#: ``reconstruct``'s pixel error bound for COLMAP (``sfm.database.mapping_options``); 4 px is COLMAP's
+#: default (docs/design.md "SfM defaults", round 3).
+MAX_ERROR = 4.0
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -65,6 +68,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--min-matches", type=int, default=15, help="pairs with fewer matches are ignored (default 15)"
     )
+    p.add_argument(
+        "--max-error", type=float, default=MAX_ERROR, metavar="PX",
+        help="COLMAP's pixel error bound for geometric verification, triangulation and the mapper's "
+        f"outlier filter (absolute pose: 3x; default {MAX_ERROR:g}, COLMAP's own for SIFT)",
+    )
     add_matcher_arguments(
         p, MIN_CONFIDENCE, ", chosen on validation sequences, docs/design.md 'SfM defaults'; applied to the "
         "cached matches",
@@ -104,6 +112,8 @@ def run(args: argparse.Namespace) -> int:
         raise UserError("--refine-tracks reads the network's fine features: use --backend torch")
     if args.quantum <= 0:
         raise UserError(f"--quantum must be positive, got {args.quantum}")
+    if args.max_error <= 0:
+        raise UserError(f"--max-error must be positive, got {args.max_error}")
     if args.min_matches < 1:
         raise UserError(f"--min-matches must be at least 1, got {args.min_matches}")
     images, output = Path(args.images), Path(args.output)
@@ -145,6 +155,7 @@ def run(args: argparse.Namespace) -> int:
             camera_mode=args.camera_mode,
             quantum=args.quantum,
             min_matches=args.min_matches,
+            max_error=args.max_error,
             num_threads=args.colmap_threads,
             timings=timings,
             min_confidence=getattr(args, "min_confidence", 0.0),

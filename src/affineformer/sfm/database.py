@@ -127,17 +127,37 @@ def verify_matches(
         db.close()
 
 
+def mapping_options(max_error: float = 4.0):
+    """pycolmap's incremental-pipeline options, seeded, with one pixel error bound ``max_error`` for
+    what COLMAP gives 4 px by default (its SIFT-tuned value): the two-view initialisation, the
+    triangulation's merging and completion of tracks and the mapper's outlier filter; absolute pose
+    registration gets 3x, as COLMAP's defaults have it (12 px against 4)."""
+    pycolmap = import_pycolmap()
+    options = pycolmap.IncrementalPipelineOptions()
+    options.random_seed = 0
+    options.mapper.random_seed = 0
+    options.triangulation.random_seed = 0
+    e = float(max_error)
+    options.mapper.init_max_error = e
+    options.mapper.filter_max_reproj_error = e
+    options.mapper.abs_pose_max_error = 3.0 * e
+    options.triangulation.merge_max_reproj_error = e
+    options.triangulation.complete_max_reproj_error = e
+    return options
+
+
 def run_mapping(
     database_path: str | Path,
     image_dir: str | Path,
     output_dir: str | Path,
     min_model_size: int | None = None,
     num_threads: int = -1,
+    max_error: float = 4.0,
 ) -> ReconstructionSummary:
     """Incremental mapping; models are written to ``output_dir/0``, ``1``, ... (largest first).
 
     ``min_model_size`` defaults to ``min(10, number of images)`` so that small scenes still count.
-    ``num_threads``: COLMAP's threads (-1: all).
+    ``num_threads``: COLMAP's threads (-1: all). ``max_error``: see :func:`mapping_options`.
     """
     pycolmap = import_pycolmap()
     database_path, output_dir = Path(database_path), Path(output_dir)
@@ -146,12 +166,9 @@ def run_mapping(
         num_images = int(db.num_images())
     finally:
         db.close()
-    options = pycolmap.IncrementalPipelineOptions()
+    options = mapping_options(max_error)
     options.min_model_size = int(min_model_size or max(2, min(10, num_images)))
     options.num_threads = int(num_threads)
-    options.random_seed = 0
-    options.mapper.random_seed = 0
-    options.triangulation.random_seed = 0
 
     output_dir.parent.mkdir(parents=True, exist_ok=True)
     work = unique_temp_path(output_dir)

@@ -129,11 +129,13 @@ def reconstruct_from_cache(
     num_threads: int = -1,
     timings: dict | None = None,
     min_confidence: float = 0.0,
+    max_error: float = 4.0,
 ) -> tuple[MergedMatches, int, ReconstructionSummary]:
     """Merge the cached pairs with at least ``min_matches`` matches of confidence ``min_confidence``
     or more, write and verify the database, map.
 
-    ``num_threads``: threads of COLMAP's verification and mapping (-1: all). ``timings``: if given,
+    ``num_threads``: threads of COLMAP's verification and mapping (-1: all). ``max_error``: COLMAP's
+    pixel error bound in both (:func:`~affineformer.sfm.database.mapping_options`). ``timings``: if given,
     receives the seconds of each stage (``merge``, ``database``, ``verification``, ``mapping``).
 
     Returns:
@@ -160,9 +162,11 @@ def reconstruct_from_cache(
     database = output_dir / "database.db"
     write_database(database, image_dir, merged, camera_mode=camera_mode)
     clock.lap("database")
-    verified = verify_matches(database, min_inliers=min_matches, num_threads=num_threads)
+    verified = verify_matches(database, max_error=max_error, min_inliers=min_matches, num_threads=num_threads)
     clock.lap("verification")
-    summary = run_mapping(database, image_dir, output_dir / "sparse", num_threads=num_threads)
+    summary = run_mapping(
+        database, image_dir, output_dir / "sparse", num_threads=num_threads, max_error=max_error
+    )
     clock.lap("mapping")
     return merged, verified, summary
 
