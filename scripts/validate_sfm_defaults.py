@@ -45,6 +45,10 @@ ROUNDS: dict[int, dict[str, tuple[list[str], str]]] = {
         "max-error-1.5": (["--max-error", "1.5"], "accuracy"),
         "max-error-2": (["--max-error", "2"], "accuracy"),
     },
+    4: {
+        "max-error-1": (["--max-error", "1"], "accuracy"),
+        "refine-tracks-1": (["--refine-tracks", "1"], "accuracy"),
+    },
 }
 CANDIDATES = ROUNDS[1]
 #: reconstruct options that act after matching: a run differing from another only in these can

@@ -152,6 +152,8 @@ def test_reconstruct_bad_input(tmp_path, capsys):
     cv2.imwrite(str(tmp_path / "imgs" / "two.png"), texture(32, 32, 1))
     assert main(["reconstruct", str(tmp_path / "imgs"), str(tmp_path / "out"), "--shard", "3/3"]) == 2
     assert_one_line_error(capsys, "--shard")
+    assert main(["reconstruct", str(tmp_path / "imgs"), str(tmp_path / "out"), "--max-error", "0"]) == 2
+    assert_one_line_error(capsys, "--max-error")
     assert main(["reconstruct", str(tmp_path / "imgs"), str(tmp_path / "out"), "--merge", *FAST]) == 2
     assert_one_line_error(capsys, "not matched yet")
 

@@ -364,3 +364,78 @@ def test_reconstruct_has_its_own_confidence_floor():
     assert parser.parse_args(["reconstruct", "a", "b"]).min_confidence == MIN_CONFIDENCE
     assert parser.parse_args(["reconstruct", "a", "b", "--min-confidence", "0"]).min_confidence == 0.0
     assert parser.parse_args(["match", "a.png", "b.png", "-o", "m.npz"]).min_confidence == 0.0
+
+
+def test_reconstruct_bounds_colmap_at_1_5_px():
+    """docs/design.md "SfM defaults", round 3: ``reconstruct`` hands COLMAP a 1.5 px error bound."""
+    from affineformer import cli
+    from affineformer.commands.reconstruct import MAX_ERROR
+
+    assert MAX_ERROR == 1.5
+    assert cli.build_parser().parse_args(["reconstruct", "a", "b"]).max_error == MAX_ERROR
+
+
+def _max_observation_error(model_dir) -> float:
+    """The largest reprojection error (px) of any observation in the COLMAP model at ``model_dir``."""
+    pycolmap = import_pycolmap()
+    rec = pycolmap.Reconstruction(str(model_dir))
+    worst = 0.0
+    for point in rec.points3D.values():
+        for el in point.track.elements:
+            image = rec.images[el.image_id]
+            uv = image.project_point(point.xyz)
+            worst = max(worst, float(np.linalg.norm(uv - image.points2D[el.point2D_idx].xy)))
+    return worst
+
+
+def test_max_error_bounds_what_the_model_keeps(tmp_path):
+    """``reconstruct --max-error`` (docs/design.md "SfM defaults", round 3): exact box correspondences
+    with one match in eight moved by 2.5 px in the second image. COLMAP's 4 px bounds keep such
+    observations in the model; with 1 px no observation of the model is off by more than 1 px, and
+    the cameras are still all registered."""
+    images = tmp_path / "images"
+    images.mkdir()
+    names, cams, faces = render_scene(images, n_views=4)
+    rng = np.random.default_rng(0)
+    truth = {}
+    for i in range(4):
+        for j in range(i + 1, 4):
+            kp0, kp1 = ground_truth_matches(cams, faces, i, j)
+            moved = np.arange(len(kp1)) % 8 == 0
+            angle = rng.uniform(0, 2 * np.pi, len(kp1))
+            kp1 = kp1 + moved[:, None] * 2.5 * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+            truth[(names[i], names[j])] = (kp0, kp1.astype(np.float32))
+
+    def gt(a, b):
+        kp0, kp1 = truth[(a, b)]
+        return kp0, kp1, np.ones(len(kp0), np.float32)
+
+    pairs = make_pairs(names, "exhaustive")
+    worst = {}
+    for bound in (4.0, 1.0):
+        out = tmp_path / f"out{bound:g}"
+        match_pairs(pairs, gt, out / "matches", "gt", progress=False)
+        _, _, summary = reconstruct_from_cache(
+            pairs, images, out, "gt", camera_mode="single", max_error=bound
+        )
+        assert summary.num_registered == 4
+        worst[bound] = _max_observation_error(out / "sparse" / "0")
+    assert worst[4.0] > 1.5  # the moved matches are in the model with COLMAP's bounds
+    assert worst[1.0] <= 1.0 + 1e-3
+
+
+def test_mapping_options_default_to_colmaps_bounds():
+    """At 4 px :func:`mapping_options` is COLMAP's own pipeline (seeded); other values move every
+    bound together, absolute pose at 3x."""
+    from affineformer.sfm.database import mapping_options
+
+    pycolmap = import_pycolmap()
+    ours, colmap = mapping_options(4.0), pycolmap.IncrementalPipelineOptions()
+    for group in ("mapper", "triangulation"):
+        a, b = ({k: v for k, v in getattr(o, group).todict().items() if k != "random_seed"}
+                for o in (ours, colmap))
+        assert a == b
+    tight = mapping_options(1.5)
+    assert tight.mapper.filter_max_reproj_error == tight.mapper.init_max_error == 1.5
+    assert tight.triangulation.merge_max_reproj_error == tight.triangulation.complete_max_reproj_error == 1.5
+    assert tight.mapper.abs_pose_max_error == 4.5

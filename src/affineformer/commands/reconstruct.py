@@ -23,9 +23,10 @@ for the others). Needs pycolmap (pip install 'affineformer[sfm]').
 #: ``reconstruct``'s confidence floor (docs/design.md "SfM defaults": +15.1 pooled AUC@5 on the
 #: validation sequences; the sky matches that bent outdoor reconstructions lie below it).
 MIN_CONFIDENCE = 0.8
-#: ``reconstruct``'s pixel error bound for COLMAP (``sfm.database.mapping_options``); 4 px is COLMAP's
-#: default (docs/design.md "SfM defaults", round 3).
-MAX_ERROR = 4.0
+#: ``reconstruct``'s pixel error bound for COLMAP (``sfm.database.mapping_options``): 1.5 px, against
+#: COLMAP's SIFT-tuned 4 (docs/design.md "SfM defaults", round 3: pooled AUC@5 68.5 -> 95.1 on the
+#: validation sequences).
+MAX_ERROR = 1.5
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -71,7 +72,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--max-error", type=float, default=MAX_ERROR, metavar="PX",
         help="COLMAP's pixel error bound for geometric verification, triangulation and the mapper's "
-        f"outlier filter (absolute pose: 3x; default {MAX_ERROR:g}, COLMAP's own for SIFT)",
+        f"outlier filter (absolute pose: 3x; default {MAX_ERROR:g}, chosen on validation sequences, "
+        "docs/design.md 'SfM defaults'; COLMAP's own is 4)",
     )
     add_matcher_arguments(
         p, MIN_CONFIDENCE, ", chosen on validation sequences, docs/design.md 'SfM defaults'; applied to the "
