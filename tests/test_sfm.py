@@ -366,13 +366,27 @@ def test_reconstruct_has_its_own_confidence_floor():
     assert parser.parse_args(["match", "a.png", "b.png", "-o", "m.npz"]).min_confidence == 0.0
 
 
-def test_reconstruct_bounds_colmap_at_1_5_px():
-    """docs/design.md "SfM defaults", round 3: ``reconstruct`` hands COLMAP a 1.5 px error bound."""
-    from affineformer import cli
-    from affineformer.commands.reconstruct import MAX_ERROR
+def test_reconstruct_defaults_of_rounds_3_and_4():
+    """docs/design.md "SfM defaults", rounds 3 and 4: ``reconstruct`` hands COLMAP a 1 px error bound
+    and refines the tracks once, except with the ONNX backend, whose graph has no fine features to
+    read (there it is off unless asked for, and asking is an error)."""
+    import argparse
 
-    assert MAX_ERROR == 1.5
-    assert cli.build_parser().parse_args(["reconstruct", "a", "b"]).max_error == MAX_ERROR
+    from affineformer import cli
+    from affineformer.commands.reconstruct import MAX_ERROR, REFINE_TRACKS, run
+
+    assert (MAX_ERROR, REFINE_TRACKS) == (1.0, 1)
+    args = cli.build_parser().parse_args(["reconstruct", "a", "b"])
+    assert args.max_error == MAX_ERROR and args.refine_tracks is None  # resolved in run()
+    ns = argparse.Namespace(
+        **{**vars(args), "refine_tracks": None, "backend": "onnxruntime", "images": "/nonexistent"}
+    )
+    with pytest.raises(UserError, match="not found"):  # gets past the refinement check
+        run(ns)
+    assert ns.refine_tracks == 0
+    ns = argparse.Namespace(**{**vars(args), "refine_tracks": 1, "backend": "onnxruntime"})
+    with pytest.raises(UserError, match="--refine-tracks"):
+        run(ns)
 
 
 def _max_observation_error(model_dir) -> float:

@@ -23,10 +23,12 @@ for the others). Needs pycolmap (pip install 'affineformer[sfm]').
 #: ``reconstruct``'s confidence floor (docs/design.md "SfM defaults": +15.1 pooled AUC@5 on the
 #: validation sequences; the sky matches that bent outdoor reconstructions lie below it).
 MIN_CONFIDENCE = 0.8
-#: ``reconstruct``'s pixel error bound for COLMAP (``sfm.database.mapping_options``): 1.5 px, against
-#: COLMAP's SIFT-tuned 4 (docs/design.md "SfM defaults", round 3: pooled AUC@5 68.5 -> 95.1 on the
-#: validation sequences).
-MAX_ERROR = 1.5
+#: ``reconstruct``'s pixel error bound for COLMAP (``sfm.database.mapping_options``): 1 px, against
+#: COLMAP's SIFT-tuned 4 (docs/design.md "SfM defaults", rounds 3 and 4: pooled AUC@5 on the validation
+#: sequences 68.5 at 4 px, 95.1 at 1.5 px, 97.9 at 1 px with one round of track refinement).
+MAX_ERROR = 1.0
+#: rounds of multi-view track refinement by default (round 4; with ``--backend torch`` only).
+REFINE_TRACKS = 1
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -84,9 +86,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="threads of COLMAP's geometric verification and mapping (default -1: all)",
     )
     p.add_argument(
-        "--refine-tracks", type=int, default=0, metavar="ROUNDS",
+        "--refine-tracks", type=int, default=None, metavar="ROUNDS",
         help="multi-view keypoint refinement of the model's tracks with the network's refiner, then bundle "
-        "adjustment, this many rounds (default 0: off; affineformer.sfm.refine)",
+        f"adjustment, this many rounds (default {REFINE_TRACKS}, chosen on validation sequences, "
+        "docs/design.md 'SfM defaults'; 0 with --backend onnxruntime; 0 = off; affineformer.sfm.refine)",
     )
     p.add_argument(
         "--export-hloc", metavar="DIR", default=None,
@@ -108,6 +111,8 @@ def run(args: argparse.Namespace) -> int:
         # COLMAP verifies every pair itself (15 inliers); a pair-level overlap check tuned for two-view
         # use would drop weak but useful edges of the view graph
         args.min_verified = 0
+    if args.refine_tracks is None:  # the refiner reads the torch network's fine features
+        args.refine_tracks = REFINE_TRACKS if args.backend == "torch" else 0
     if args.refine_tracks < 0:
         raise UserError(f"--refine-tracks must be at least 0, got {args.refine_tracks}")
     if args.refine_tracks > 0 and args.backend != "torch":
