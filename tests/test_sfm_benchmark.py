@@ -157,3 +157,33 @@ def test_sfm_defaults_rule(load_script):
     summary["refine-tracks-1"]["auc@5"] = 63.0
     adopted = script.combine(["refine-tracks-1", "quantum-8-refine"], cands, summary)
     assert adopted == ["--refine-tracks", "1"]
+
+
+def test_match_errors_of_a_cache_against_the_scene(load_script, tmp_path, capsys):
+    """scripts/sequence_match_errors.py --matches: cached matches moved by a known 0.5 px (x) off the
+    rendered scene's exact correspondences read back as a median error of 0.5 px, all within 1 px, and
+    a mean error vector of (+0.5, 0)."""
+    from affineformer.data.synthetic import cast_pixels
+
+    script = load_script("sequence_match_errors")
+    seq = sfm.render_sequence("room", tmp_path / "cache", seed=777, n_frames=3, size=(160, 120))
+    scene, _, K, T = sfm.sequence_setup("room", 777, 3, (160, 120))
+    ys, xs = np.mgrid[20:100:10, 20:140:10]
+    kp0 = np.stack([xs.ravel(), ys.ravel()], axis=1).astype(np.float64) + 0.25
+    (tmp_path / "run" / "matches").mkdir(parents=True)
+    for i, j in ((0, 1), (1, 2)):
+        hit = cast_pixels(scene, K, T[i], kp0)
+        on = hit["depth"] > 0
+        Xc = np.linalg.inv(K) @ np.c_[kp0[on], np.ones(on.sum())].T * hit["depth"][on]
+        X = np.r_[T[i][:3, :3].T @ (Xc - T[i][:3, 3:]), np.ones((1, on.sum()))]
+        q = K @ T[j][:3] @ X
+        kp1 = (q[:2] / q[2]).T + [0.5, 0.0]
+        np.savez(tmp_path / "run" / "matches" / f"{i}{j}.npz", name0=seq.names[i], name1=seq.names[j],
+                 settings="x", keypoints0=kp0[on].astype(np.float32), keypoints1=kp1.astype(np.float32),
+                 confidence=np.ones(on.sum(), np.float32))
+    argv = ["--family", "room", "--seed", "777", "--n-frames", "3", "--size", "160x120", "--cache-dir",
+            str(tmp_path / "cache"), "--matches", str(tmp_path / "run"), "--upto", "3"]
+    assert script.main(argv) == 0
+    line = capsys.readouterr().out.splitlines()[0]
+    assert "median error 0.50" in line and "within 1 px 1.000" in line
+    assert "mean error vector (within 2 px) +0.500 +0.000" in line or "+0.500 -0.000" in line
