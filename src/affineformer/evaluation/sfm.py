@@ -53,7 +53,8 @@ AFFINEFORMER_OPTIONS = {
 COLMAP_THREADS = 1
 AUC_THRESHOLDS = (5.0, 10.0, 20.0)
 #: Statistics of a method that returned no model.
-NO_MODEL = {"points": 0, "reprojection_error": float("nan")}
+NO_MODEL = {"points": 0, "reprojection_error": float("nan"), "track_length": float("nan"),
+            "focal": float("nan")}
 #: Redraws of a sequence's camera path (each with a smaller sweep) before the sweep is accepted as is.
 PATH_TRIES = 12
 
@@ -225,7 +226,8 @@ def summarize(rows: list[dict], registered: int, n_images: int) -> dict:
 
 def reconstruction_poses(path: str | Path) -> tuple[dict[str, np.ndarray], dict]:
     """World-to-camera poses by image name of the COLMAP model at ``path``, and its statistics
-    (``points``, ``reprojection_error``)."""
+    (``points``, ``reprojection_error``, mean ``track_length``, the first camera's ``focal`` length in
+    pixels)."""
     from ..sfm.database import import_pycolmap
 
     pycolmap = import_pycolmap()
@@ -234,8 +236,11 @@ def reconstruction_poses(path: str | Path) -> tuple[dict[str, np.ndarray], dict]
         im.name: np.vstack([im.cam_from_world().matrix(), [0.0, 0.0, 0.0, 1.0]])
         for im in rec.images.values() if im.has_pose
     }
+    cameras = list(rec.cameras.values())
     stats = {"points": int(rec.num_points3D()),
-             "reprojection_error": float(rec.compute_mean_reprojection_error())}
+             "reprojection_error": float(rec.compute_mean_reprojection_error()),
+             "track_length": float(rec.compute_mean_track_length()),
+             "focal": float(cameras[0].focal_length) if cameras else float("nan")}
     return poses, stats
 
 
