@@ -38,7 +38,7 @@ def main(argv: list[str] | None = None) -> int:
     import cv2
 
     from affineformer import Matcher
-    from affineformer.data.synthetic import cast_pixels
+    from affineformer.data.synthetic import transfer_pixels
     from affineformer.evaluation import sfm
 
     w, h = (int(v) for v in args.size.split("x"))
@@ -48,12 +48,7 @@ def main(argv: list[str] | None = None) -> int:
 
     def errors(i: int, j: int, kp0: np.ndarray, kp1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(on a surface, error vectors ``kp1 - truth`` (N, 2), the true positions (N, 2))."""
-        hit = cast_pixels(scene, K, T[i], kp0.astype(np.float64))
-        on = hit["depth"] > 0
-        Xc = np.linalg.inv(K) @ np.c_[kp0, np.ones(len(kp0))].T * hit["depth"]
-        X = np.r_[T[i][:3, :3].T @ (Xc - T[i][:3, 3:]), np.ones((1, len(kp0)))]
-        q = K @ T[j][:3] @ X
-        truth = (q[:2] / np.where(on, q[2], 1.0)).T
+        on, truth, _ = transfer_pixels(scene, K, T[i], T[j], kp0)
         return on, kp1 - truth, truth
 
     if args.matches is not None:

@@ -50,7 +50,6 @@ ROUNDS: dict[int, dict[str, tuple[list[str], str]]] = {
         "refine-tracks-1": (["--refine-tracks", "1"], "accuracy"),
     },
 }
-CANDIDATES = ROUNDS[1]
 #: reconstruct options that act after matching: a run differing from another only in these can
 #: reuse its match cache.
 AFTER_MATCHING = {"--refine-tracks", "--min-confidence", "--quantum", "--min-matches", "--colmap-threads",
@@ -93,11 +92,10 @@ def flags(options: list[str]) -> set[str]:
     return {o for o in options if o.startswith("--")}
 
 
-def combine(passed: list[str], candidates: dict | None = None, summary: dict | None = None) -> list[str]:
-    """The options of the passing candidates together. Passing candidates that set a common option
+def combine(passed: list[str], candidates: dict, summary: dict | None = None) -> list[str]:
+    """The options of the passing ``candidates`` together. Passing candidates that set a common option
     conflict: of those, the one with the highest pooled AUC@5 in ``summary`` is kept (ties: the one
     listed first)."""
-    candidates = CANDIDATES if candidates is None else candidates
     ranked = sorted(passed, key=lambda n: -(summary[n]["auc@5"] if summary else 0.0))
     kept: list[str] = []
     for name in ranked:

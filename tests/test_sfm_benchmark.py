@@ -146,7 +146,7 @@ def test_sfm_defaults_rule(load_script):
     after = ["--refine-tracks", "1", "--min-confidence", "0.8"]
     assert script.matching_options(shipped + after) == tuple(shipped)
     assert script.matching_options(shipped + ["--prewarp", "none"]) == (*shipped, "--prewarp", "none")
-    both = script.combine(["refine-tracks-1", "prewarp-none"])
+    both = script.combine(["refine-tracks-1", "prewarp-none"], script.ROUNDS[1])
     assert both == ["--refine-tracks", "1", "--prewarp", "none"]
     # round 2: candidates that set a common option conflict, the higher pooled AUC@5 is kept
     cands = script.ROUNDS[2]
@@ -163,7 +163,7 @@ def test_match_errors_of_a_cache_against_the_scene(load_script, tmp_path, capsys
     """scripts/sequence_match_errors.py --matches: cached matches moved by a known 0.5 px (x) off the
     rendered scene's exact correspondences read back as a median error of 0.5 px, all within 1 px, and
     a mean error vector of (+0.5, 0)."""
-    from affineformer.data.synthetic import cast_pixels
+    from affineformer.data.synthetic import transfer_pixels
 
     script = load_script("sequence_match_errors")
     seq = sfm.render_sequence("room", tmp_path / "cache", seed=777, n_frames=3, size=(160, 120))
@@ -172,12 +172,8 @@ def test_match_errors_of_a_cache_against_the_scene(load_script, tmp_path, capsys
     kp0 = np.stack([xs.ravel(), ys.ravel()], axis=1).astype(np.float64) + 0.25
     (tmp_path / "run" / "matches").mkdir(parents=True)
     for i, j in ((0, 1), (1, 2)):
-        hit = cast_pixels(scene, K, T[i], kp0)
-        on = hit["depth"] > 0
-        Xc = np.linalg.inv(K) @ np.c_[kp0[on], np.ones(on.sum())].T * hit["depth"][on]
-        X = np.r_[T[i][:3, :3].T @ (Xc - T[i][:3, 3:]), np.ones((1, on.sum()))]
-        q = K @ T[j][:3] @ X
-        kp1 = (q[:2] / q[2]).T + [0.5, 0.0]
+        on, truth, _ = transfer_pixels(scene, K, T[i], T[j], kp0)
+        kp1 = truth[on] + [0.5, 0.0]
         np.savez(tmp_path / "run" / "matches" / f"{i}{j}.npz", name0=seq.names[i], name1=seq.names[j],
                  settings="x", keypoints0=kp0[on].astype(np.float32), keypoints1=kp1.astype(np.float32),
                  confidence=np.ones(on.sum(), np.float32))

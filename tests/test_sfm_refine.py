@@ -10,7 +10,7 @@ import numpy as np
 import torch
 
 from affineformer import Matcher
-from affineformer.data.synthetic import cast_pixels, render_view
+from affineformer.data.synthetic import cast_pixels, render_view, transfer_pixels
 from affineformer.evaluation import sfm
 from affineformer.sfm.refine import fine_map, refine_to_reference
 
@@ -24,12 +24,8 @@ def test_refiner_moves_perturbed_keypoints_back_to_the_reference_point():
     img0, img1 = (render_view(scene, atlas, K, T[k], w, h)["image"] for k in (0, 1))
     ys, xs = np.mgrid[8:h - 8:6, 8:w - 8:6]
     px = np.stack([xs.ravel(), ys.ravel()], 1).astype(np.float64)
-    hit = cast_pixels(scene, K, T[0], px)
-    ok = hit["depth"] > 0
-    Xc = np.linalg.inv(K) @ np.c_[px[ok], np.ones(ok.sum())].T * hit["depth"][ok]
-    Xh = np.r_[T[0][:3, :3].T @ (Xc - T[0][:3, 3:]), np.ones((1, ok.sum()))]
-    q = K @ T[1][:3] @ Xh
-    u1, z1 = (q[:2] / q[2]).T, (T[1][:3] @ Xh)[2]
+    ok, u1, z1 = transfer_pixels(scene, K, T[0], T[1], px)
+    u1, z1 = u1[ok], z1[ok]
     inside = (z1 > 0) & (u1[:, 0] > 8) & (u1[:, 0] < w - 8) & (u1[:, 1] > 8) & (u1[:, 1] < h - 8)
     back = cast_pixels(scene, K, T[1], u1[inside])
     seen = np.abs(back["depth"] - z1[inside]) < 1e-4 * z1[inside]

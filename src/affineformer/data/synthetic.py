@@ -185,6 +185,28 @@ def cast_pixels(scene: Scene, K: np.ndarray, T_w2c: np.ndarray, pts: np.ndarray)
     return {"depth": np.where(np.isfinite(t), t, 0.0), "surface": surf, "uv": uv}
 
 
+def transfer_pixels(
+    scene: Scene, K: np.ndarray, T_src: np.ndarray, T_dst: np.ndarray, pts: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Exact correspondences: the first surface hit through pixel positions ``pts`` ``(N, 2)`` of the
+    camera ``T_src`` (world-to-camera ``(4, 4)``, intrinsics ``K``), projected into ``T_dst``.
+
+    Returns:
+        on: ``(N,)`` bool, a surface is hit (False: sky; its other entries are meaningless).
+        uv: ``(N, 2)`` pixel positions in the destination camera (occlusion not checked).
+        z: ``(N,)`` depth in the destination camera.
+    """
+    pts = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
+    depth = cast_pixels(scene, K, T_src, pts)["depth"]
+    on = depth > 0
+    Xc = np.linalg.inv(K) @ np.c_[pts, np.ones(len(pts))].T * depth
+    Xh = np.r_[T_src[:3, :3].T @ (Xc - T_src[:3, 3:]), np.ones((1, len(pts)))]
+    q = K @ T_dst[:3] @ Xh
+    z = (T_dst[:3] @ Xh)[2]
+    uv = (q[:2] / np.where(on, q[2], 1.0)).T
+    return on, uv, z
+
+
 def _shade_rays(
     scene: Scene,
     atlas: TextureAtlas,
