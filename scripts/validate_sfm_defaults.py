@@ -4,7 +4,7 @@ of docs/design.md "SfM defaults".
 
     python scripts/validate_sfm_defaults.py [--families room,street,plaza] [--frames 40]
         [--seed 777] [--weights default] [--output runs/sfm-defaults] [--only-combined ARGS] [--size WxH]
-        [--round N]
+        [--round N] [--combined-kind accuracy|speed]
 
 Renders the sequences of stream ``--seed`` (never the benchmark's 150004), then runs ``reconstruct``
 with its current defaults and with each candidate of :data:`ROUNDS` on every sequence, and
@@ -49,11 +49,15 @@ ROUNDS: dict[int, dict[str, tuple[list[str], str]]] = {
         "max-error-1": (["--max-error", "1"], "accuracy"),
         "refine-tracks-1": (["--refine-tracks", "1"], "accuracy"),
     },
+    5: {
+        "keypoint-stride-2": (["--keypoint-stride", "2"], "speed"),
+        "refine-tracks-2": (["--refine-tracks", "2"], "accuracy"),
+    },
 }
 #: reconstruct options that act after matching: a run differing from another only in these can
 #: reuse its match cache.
 AFTER_MATCHING = {"--refine-tracks", "--min-confidence", "--quantum", "--min-matches", "--colmap-threads",
-                  "--max-error"}
+                  "--max-error", "--keypoint-stride"}
 MIN_GAIN = 1.0        # accuracy: pooled AUC@5 at least this much higher
 SPEED_SLACK = 0.5     # speed: pooled AUC@5 at most this much lower
 MIN_SAVING = 0.10     # speed: end-to-end time at least this share lower
@@ -146,6 +150,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--output", default="runs/sfm-defaults")
     ap.add_argument("--no-sift", action="store_true", help="skip COLMAP's SIFT reference")
     ap.add_argument("--only-combined", default=None, metavar="ARGS")
+    ap.add_argument("--combined-kind", choices=("accuracy", "speed"), default="accuracy",
+                    help="the rule that judges --only-combined (a combination with a speed candidate: speed)")
     ap.add_argument("--reuse", default=None, metavar="DIR",
                     help="an earlier --output with the same weights: its defaults' matches are reused "
                     "(their matching time counts)")
@@ -159,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
         raise UserError(f"stream {sfm.SFM_SEED} is the benchmark's: choose defaults on another")
     candidates = dict(ROUNDS[args.round])
     if args.only_combined is not None:
-        candidates = {"combined": (shlex.split(args.only_combined), "accuracy")}
+        candidates = {"combined": (shlex.split(args.only_combined), args.combined_kind)}
     size = tuple(int(v) for v in args.size.lower().split("x"))
     seqs = [sfm.render_sequence(f, args.cache_dir, seed=args.seed, n_frames=args.frames, size=size)
             for f in args.families.split(",")]

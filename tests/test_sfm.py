@@ -15,7 +15,7 @@ from affineformer.sfm.database import (
     verify_matches,
     write_database,
 )
-from affineformer.sfm.merge import one_to_one, quantize_keypoints
+from affineformer.sfm.merge import first_image_lattices, one_to_one, quantize_keypoints, stride_subsample
 from affineformer.sfm.pipeline import load_all, match_pairs, reconstruct_from_cache
 
 # ----------------------------------------------------------------------------------------------
@@ -202,6 +202,45 @@ def test_merge_builds_shared_tracks():
     np.testing.assert_allclose(merged.scores[("a", "b")], [0.9, 0.8])
     with pytest.raises(ValueError, match="repeated"):
         merge_matches([ab, PairMatches("b", "a", ab.keypoints1, ab.keypoints0, ab.confidence)])
+
+
+def _grid_pair(name0: str, name1: str, cells: np.ndarray, rng) -> PairMatches:
+    """A coarse-grid pair: first-image keypoints at the 8 px cell centres ``8 c + 3.5`` of ``cells``
+    ``(K, 2)``, second-image keypoints anywhere."""
+    k0 = 8.0 * cells + 3.5
+    return PairMatches(name0, name1, k0, k0 + rng.uniform(-20, 20, k0.shape), rng.uniform(0.5, 1, len(k0)))
+
+
+def test_stride_subsample_keeps_the_same_cells_in_every_pair():
+    rng = np.random.default_rng(0)
+    grid = np.stack(np.meshgrid(np.arange(1, 41), np.arange(2, 32)), -1).reshape(-1, 2)  # 40 x 30 cells
+    # two pairs with the first image "a", each seeing its own random 60 % of the cells
+    pairs = [_grid_pair("a", n, grid[rng.random(len(grid)) < 0.6], rng) for n in ("b", "c")]
+    origin, step = first_image_lattices(pairs)["a"]
+    np.testing.assert_allclose(step, [8.0, 8.0])
+    kept = stride_subsample(pairs, 2)
+    for before, after in zip(pairs, kept, strict=True):
+        node = (after.keypoints0 - origin) / 8.0
+        assert np.all(np.round(node) % 2 == 0)  # only every second node in x and in y
+        assert 0.2 * len(before.confidence) < len(after.confidence) < 0.3 * len(before.confidence)
+        # a match is kept with its own second-image keypoint and confidence
+        rows = [int(np.flatnonzero((before.keypoints0 == k).all(1))[0]) for k in after.keypoints0]
+        np.testing.assert_array_equal(after.keypoints1, before.keypoints1[rows])
+        np.testing.assert_array_equal(after.confidence, before.confidence[rows])
+    # the cells both pairs saw survive in both or in neither: tracks through "a" stay whole
+    common = {tuple(k) for k in pairs[0].keypoints0} & {tuple(k) for k in pairs[1].keypoints0}
+    kept0, kept1 = ({tuple(k) for k in pm.keypoints0} for pm in kept)
+    assert common and all((k in kept0) == (k in kept1) for k in common)
+    assert sum(k in kept0 for k in common) > 0.2 * len(common)
+    assert stride_subsample(pairs, 1) == pairs
+
+
+def test_stride_subsample_refuses_keypoints_off_the_grid():
+    rng = np.random.default_rng(1)
+    pm = _grid_pair("a", "b", np.array([[1, 1], [2, 1], [4, 3]]), rng)
+    off = PairMatches("a", "b", pm.keypoints0 + [[0, 0], [0.3, 0], [0, 0]], pm.keypoints1, pm.confidence)
+    with pytest.raises(UserError, match="not on one grid"):
+        stride_subsample([off], 2)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -27,6 +27,8 @@ MIN_CONFIDENCE = 0.8
 #: COLMAP's SIFT-tuned 4 (docs/design.md "SfM defaults", rounds 3 and 4: pooled AUC@5 on the validation
 #: sequences 68.5 at 4 px, 95.1 at 1.5 px, 97.9 at 1 px with one round of track refinement).
 MAX_ERROR = 1.0
+#: keep every N-th coarse cell of each first image (``sfm.merge.stride_subsample``; 1: all).
+KEYPOINT_STRIDE = 1
 #: rounds of multi-view track refinement by default (round 4; with ``--backend torch`` only).
 REFINE_TRACKS = 1
 
@@ -67,6 +69,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=1.0,
         metavar="PX",
         help="keypoints of different pairs closer than this merge into one (default 1 px)",
+    )
+    p.add_argument(
+        "--keypoint-stride", type=int, default=KEYPOINT_STRIDE, metavar="N",
+        help="keep the matches on every N-th coarse cell of each pair's first image along both axes (about "
+        f"1/N^2 of them, the same cells in every pair, so tracks stay whole; default {KEYPOINT_STRIDE})",
     )
     p.add_argument(
         "--min-matches", type=int, default=15, help="pairs with fewer matches are ignored (default 15)"
@@ -121,6 +128,8 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--quantum must be positive, got {args.quantum}")
     if args.max_error <= 0:
         raise UserError(f"--max-error must be positive, got {args.max_error}")
+    if args.keypoint_stride < 1:
+        raise UserError(f"--keypoint-stride must be at least 1, got {args.keypoint_stride}")
     if args.min_matches < 1:
         raise UserError(f"--min-matches must be at least 1, got {args.min_matches}")
     images, output = Path(args.images), Path(args.output)
@@ -166,6 +175,7 @@ def run(args: argparse.Namespace) -> int:
             num_threads=args.colmap_threads,
             timings=timings,
             min_confidence=getattr(args, "min_confidence", 0.0),
+            keypoint_stride=args.keypoint_stride,
         )
     if args.export_hloc is not None:
         from ..sfm.hloc_io import write_hloc

@@ -27,7 +27,7 @@ import numpy as np
 
 from ..errors import UserError
 from ..io import atomic_output
-from .merge import MergedMatches, PairMatches, merge_matches
+from .merge import MergedMatches, PairMatches, merge_matches, stride_subsample
 
 if TYPE_CHECKING:
     from .database import ReconstructionSummary
@@ -130,10 +130,13 @@ def reconstruct_from_cache(
     timings: dict | None = None,
     min_confidence: float = 0.0,
     max_error: float = 4.0,
+    keypoint_stride: int = 1,
 ) -> tuple[MergedMatches, int, ReconstructionSummary]:
     """Merge the cached pairs with at least ``min_matches`` matches of confidence ``min_confidence``
     or more, write and verify the database, map.
 
+    ``keypoint_stride``: keep only the matches on every N-th node of each first image's coarse grid
+    (:func:`~affineformer.sfm.merge.stride_subsample`; 1 keeps all).
     ``num_threads``: threads of COLMAP's verification and mapping (-1: all). ``max_error``: COLMAP's
     pixel error bound in both (:func:`~affineformer.sfm.database.mapping_options`). ``timings``: if given,
     receives the seconds of each stage (``merge``, ``database``, ``verification``, ``mapping``).
@@ -146,6 +149,7 @@ def reconstruct_from_cache(
     output_dir = Path(output_dir)
     clock = StageClock(timings)
     cached = [confident(pm, min_confidence) for pm in load_all(pairs, output_dir / "matches", settings)]
+    cached = stride_subsample(cached, keypoint_stride)
     loaded = [pm for pm in cached if len(pm.confidence) >= min_matches]
     merged = merge_matches(loaded, quantum=quantum)
     keep = {k: v for k, v in merged.matches.items() if len(v) >= min_matches}  # after one-to-one
