@@ -5,6 +5,7 @@ cameras."""
 from __future__ import annotations
 
 import json
+import shutil
 
 import numpy as np
 import torch
@@ -66,3 +67,49 @@ def test_reconstruct_with_track_refinement(tmp_path, capsys):
     assert timings["matching"] > 0 and timings["mapping"] > 0
     assert {f"seconds_{k}" for k in stages} <= set(stats)
     assert "pairs/s" in next(ln for ln in out.splitlines() if ln.startswith("matched "))
+
+
+def test_coarse_lattice_is_where_the_matcher_puts_first_image_keypoints():
+    """The first image's keypoints are its coarse cell centres, also when the matcher downscales."""
+    from affineformer.sfm.merge import coarse_lattice, snap_to_lattice
+
+    scene, atlas, K, T = sfm.sequence_setup("room", sfm.SFM_SEED, 3, (240, 180))
+    img0, img1 = (render_view(scene, atlas, K, T[k], 240, 180)["image"] for k in (0, 1))
+    m = Matcher("light", device="cpu", precision="fp32", max_size=200, threshold=0.0, min_verified=0)
+    a, b = m.load(img0), m.load(img1)
+    assert a.scale != (1.0, 1.0)
+    res = m.match(a, b)
+    assert len(res.keypoints0) > 100
+    origin, step = coarse_lattice(a.scale)
+    np.testing.assert_allclose(step, 8 * np.asarray(a.scale))
+    np.testing.assert_allclose(snap_to_lattice(res.keypoints0, origin, step), res.keypoints0, atol=1e-3)
+    moved = snap_to_lattice(res.keypoints1, *coarse_lattice(b.scale))
+    assert np.abs(moved - res.keypoints1).max() <= np.hypot(*step) / 2 + 1e-3  # at most half a diagonal
+
+
+def test_reconstruct_with_coarse_tracks(tmp_path, capsys):
+    """``reconstruct --coarse-tracks`` on the 6 small frames of the test above: the same matches give
+    longer tracks than the 1 px merge (every image's keypoints are its cell centres in all pairs), the
+    mapping runs at half a cell's diagonal, the refinement moves the observations and keeps the cameras."""
+    seq = sfm.render_sequence("room", tmp_path / "cache", n_frames=6, size=(192, 144))
+    options = ["--refine-tracks", "1", "--min-confidence", "0", "--max-error", "4"]
+    fine, fine_stats = sfm.run_affineformer(seq, tmp_path / "fine", "sequential:2", options)
+    fine_out = capsys.readouterr().out
+    shutil.copytree(tmp_path / "fine" / "matches", tmp_path / "coarse" / "matches")  # the same matches
+    work = tmp_path / "coarse"
+    coarse, stats = sfm.run_affineformer(seq, work, "sequential:2", [*options, "--coarse-tracks"])
+    out = capsys.readouterr().out
+    assert "matched 0 pair(s)" in out  # the same matches
+    assert "coarse tracks: mapping at 5.66 px" in out
+
+    def keypoints(text: str) -> int:
+        return int(next(ln for ln in text.splitlines() if "merged keypoints" in ln).split()[2])
+
+    assert keypoints(out) < 0.8 * keypoints(fine_out)  # cell centres shared across pairs
+    line = next(ln for ln in out.splitlines() if ln.startswith("refined "))
+    moved, total = (int(v) for v in line.split()[1:4:2])
+    assert moved > 0.5 * total > 0
+    assert len(coarse) >= 5 and stats["reprojection_error"] < 4.0
+    assert stats["track_length"] > fine_stats["track_length"]
+    errors = [r["rot"] for r in sfm.pairwise_errors(seq.poses(), coarse) if np.isfinite(r["rot"])]
+    assert np.median(errors) < 3.0

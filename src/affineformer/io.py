@@ -161,14 +161,21 @@ def resize_to_max(image: np.ndarray, max_size: int | None) -> tuple[np.ndarray, 
     Returns the image and ``(sx, sy)`` original pixels per network pixel.
     """
     h, w = image.shape[:2]
-    if max_size is None or max(h, w) <= max_size:
+    new_w, new_h = network_size(w, h, max_size)
+    if (new_w, new_h) == (w, h):
         return image, (1.0, 1.0)
     import cv2
 
-    factor = max_size / max(h, w)
-    new_w, new_h = max(1, round(w * factor)), max(1, round(h * factor))
     resized = cv2.resize(image, (new_w, new_h), interpolation=cv2.INTER_AREA)
     return resized, (w / new_w, h / new_h)
+
+
+def network_size(w: int, h: int, max_size: int | None) -> tuple[int, int]:
+    """``(width, height)`` that :func:`resize_to_max` gives a ``w x h`` image (no upscaling)."""
+    if max_size is None or max(h, w) <= max_size:
+        return w, h
+    factor = max_size / max(h, w)
+    return max(1, round(w * factor)), max(1, round(h * factor))
 
 
 def load_image(image: Any, max_size: int | None = None, name: str | None = None) -> LoadedImage:

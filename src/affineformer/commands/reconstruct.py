@@ -99,6 +99,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "docs/design.md 'SfM defaults'; 0 with --backend onnxruntime; 0 = off; affineformer.sfm.refine)",
     )
     p.add_argument(
+        "--coarse-tracks", action="store_true",
+        help="map with every keypoint at its coarse cell centre (the same cells in every pair: long tracks) "
+        "under a bound of half a cell's diagonal, then let the track refinement restore sub-pixel positions "
+        "and keep what fits --max-error (Detector-Free SfM's coarse-to-fine scheme; needs --refine-tracks)",
+    )
+    p.add_argument(
         "--export-hloc", metavar="DIR", default=None,
         help="also write the merged keypoints and matches as hloc's features.h5 / matches.h5 into DIR",
     )
@@ -124,6 +130,8 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--refine-tracks must be at least 0, got {args.refine_tracks}")
     if args.refine_tracks > 0 and args.backend != "torch":
         raise UserError("--refine-tracks reads the network's fine features: use --backend torch")
+    if args.coarse_tracks and args.refine_tracks < 1:
+        raise UserError("--coarse-tracks needs the track refinement (--refine-tracks 1 or more)")
     if args.quantum <= 0:
         raise UserError(f"--quantum must be positive, got {args.quantum}")
     if args.max_error <= 0:
@@ -162,6 +170,10 @@ def run(args: argparse.Namespace) -> int:
             print("when all shards are done, run the same command with --merge instead of --shard")
             return 0
 
+    lattices, map_error = None, args.max_error
+    if args.coarse_tracks:
+        lattices, map_error = coarse_lattices(args, images, names)
+        print(f"coarse tracks: mapping at {map_error:.2f} px, then refinement to {args.max_error:g} px")
     with colmap_log(verbose=not args.quiet):
         merged, verified, summary = reconstruct_from_cache(
             pairs,
@@ -171,11 +183,12 @@ def run(args: argparse.Namespace) -> int:
             camera_mode=args.camera_mode,
             quantum=args.quantum,
             min_matches=args.min_matches,
-            max_error=args.max_error,
+            max_error=map_error,
             num_threads=args.colmap_threads,
             timings=timings,
             min_confidence=getattr(args, "min_confidence", 0.0),
             keypoint_stride=args.keypoint_stride,
+            lattices=lattices,
         )
     if args.export_hloc is not None:
         from ..sfm.hloc_io import write_hloc
@@ -196,7 +209,7 @@ def run(args: argparse.Namespace) -> int:
     if args.refine_tracks > 0:
         clock = StageClock(timings)
         with colmap_log(verbose=not args.quiet):
-            refine_model(args, images, summary.path, match_fn if not args.merge else None)
+            refine_model(args, images, summary.path, match_fn if not args.merge else None, map_error)
         clock.lap("refinement")
     write_timings(output, timings)
     print("seconds: " + ", ".join(f"{k} {v:.1f}" for k, v in timings.items()))
@@ -214,20 +227,47 @@ def write_timings(output, timings: dict[str, float]) -> None:
         tmp.write_text(json.dumps({k: round(v, 3) for k, v in timings.items()}, indent=1))
 
 
-def refine_model(args: argparse.Namespace, images, model_path, match_fn=None) -> None:
+def coarse_lattices(args: argparse.Namespace, images, names) -> tuple[dict, float]:
+    """Each image's coarse cell centres at the size the matcher gives it (``--max-size``) and the
+    mapping bound of ``--coarse-tracks``: half the largest cell diagonal in original pixels (the
+    farthest a keypoint moves to its cell centre), or ``--max-error`` if that is larger."""
+    import numpy as np
+
+    from ..inference.matcher import DEFAULT_MAX_SIZE
+    from ..io import network_size, read_image_file
+    from ..sfm.merge import coarse_lattice
+
+    max_size = None if args.max_size == 0 else (args.max_size or DEFAULT_MAX_SIZE)
+    lattices, bound = {}, float(args.max_error)
+    for name in names:
+        h, w = read_image_file(images / name).shape[:2]
+        nw, nh = network_size(w, h, max_size)
+        lattices[name] = coarse_lattice((w / nw, h / nh))
+        bound = max(bound, float(np.hypot(*lattices[name][1])) / 2.0)
+    return lattices, bound
+
+
+def refine_model(args: argparse.Namespace, images, model_path, match_fn=None, map_error=None) -> None:
     """Refine the tracks of the COLMAP model at ``model_path`` in place (:mod:`affineformer.sfm.refine`),
-    written atomically, and print what changed."""
+    written atomically, and print what changed. ``map_error``: the bound the model was mapped with;
+    when it is looser than ``--max-error`` (``--coarse-tracks``), the refiner may move observations
+    that far (plus ``--max-error``) and what then misses ``--max-error`` is filtered out."""
     import shutil
 
     from ..io import unique_temp_path
     from ..sfm.database import import_pycolmap
-    from ..sfm.refine import refine_reconstruction
+    from ..sfm.refine import MAX_SHIFT_PX, refine_reconstruction
     from .match import build_matcher
 
     pycolmap = import_pycolmap()
     matcher = getattr(match_fn, "matcher", None) or build_matcher(args)
     rec = pycolmap.Reconstruction(str(model_path))
-    stats = refine_reconstruction(rec, matcher, images, rounds=args.refine_tracks)
+    loose = map_error is not None and map_error > args.max_error
+    stats = refine_reconstruction(
+        rec, matcher, images, rounds=args.refine_tracks,
+        max_shift=max(MAX_SHIFT_PX, map_error + args.max_error) if loose else MAX_SHIFT_PX,
+        max_error=args.max_error if loose else None,
+    )
     tmp = unique_temp_path(model_path)
     tmp.mkdir()
     try:

@@ -180,3 +180,36 @@ def stride_subsample(pairs: Iterable[PairMatches], stride: int) -> list[PairMatc
         kp0, kp1, conf = (np.asarray(a)[keep] for a in (pm.keypoints0, pm.keypoints1, pm.confidence))
         out.append(PairMatches(pm.name0, pm.name1, kp0, kp1, conf))
     return out
+
+
+def coarse_lattice(scale: tuple[float, float], stride: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    """``(origin (2,), step (2,))`` in original pixels of an image's coarse cell centres: network pixel
+    ``stride * c + (stride - 1) / 2`` (pixel-centre convention), with ``scale`` ``(sx, sy)`` original
+    pixels per network pixel (:func:`affineformer.io.resize_to_max`)."""
+    s = np.asarray(scale, np.float64)
+    return (stride / 2.0) * s - 0.5, stride * s
+
+
+def snap_to_lattice(points: np.ndarray, origin: np.ndarray, step: np.ndarray) -> np.ndarray:
+    """``(K, 2)`` points moved to the nearest node of the lattice ``origin + step * n``."""
+    points = np.asarray(points, np.float64).reshape(-1, 2)
+    return (origin + np.round((points - origin) / step) * step).astype(np.float32)
+
+
+def snap_pairs(
+    pairs: Iterable[PairMatches], lattices: dict[str, tuple[np.ndarray, np.ndarray]]
+) -> list[PairMatches]:
+    """Every keypoint moved to its image's coarse cell centre (``lattices``: name -> :func:`coarse_lattice`).
+
+    The coarse reconstruction of Detector-Free SfM (He et al., CVPR 2024): the first image's keypoints
+    are cell centres already, the second image's are moved to the centre of the cell they refine
+    into, so that one image's keypoints are the same cells in every pair and its tracks run through
+    all its pairs; their sub-pixel positions come back with the multi-view refinement
+    (:mod:`affineformer.sfm.refine`).
+    """
+    out = []
+    for pm in pairs:
+        k0 = snap_to_lattice(pm.keypoints0, *lattices[pm.name0])
+        k1 = snap_to_lattice(pm.keypoints1, *lattices[pm.name1])
+        out.append(PairMatches(pm.name0, pm.name1, k0, k1, np.asarray(pm.confidence)))
+    return out

@@ -27,7 +27,7 @@ import numpy as np
 
 from ..errors import UserError
 from ..io import atomic_output
-from .merge import MergedMatches, PairMatches, merge_matches, stride_subsample
+from .merge import MergedMatches, PairMatches, merge_matches, snap_pairs, stride_subsample
 
 if TYPE_CHECKING:
     from .database import ReconstructionSummary
@@ -131,12 +131,15 @@ def reconstruct_from_cache(
     min_confidence: float = 0.0,
     max_error: float = 4.0,
     keypoint_stride: int = 1,
+    lattices: dict | None = None,
 ) -> tuple[MergedMatches, int, ReconstructionSummary]:
     """Merge the cached pairs with at least ``min_matches`` matches of confidence ``min_confidence``
     or more, write and verify the database, map.
 
     ``keypoint_stride``: keep only the matches on every N-th node of each first image's coarse grid
-    (:func:`~affineformer.sfm.merge.stride_subsample`; 1 keeps all).
+    (:func:`~affineformer.sfm.merge.stride_subsample`; 1 keeps all). ``lattices``: if given (name ->
+    :func:`~affineformer.sfm.merge.coarse_lattice`), every keypoint is moved to its coarse cell centre
+    first (:func:`~affineformer.sfm.merge.snap_pairs`, the coarse tracks of Detector-Free SfM).
     ``num_threads``: threads of COLMAP's verification and mapping (-1: all). ``max_error``: COLMAP's
     pixel error bound in both (:func:`~affineformer.sfm.database.mapping_options`). ``timings``: if given,
     receives the seconds of each stage (``merge``, ``database``, ``verification``, ``mapping``).
@@ -150,6 +153,8 @@ def reconstruct_from_cache(
     clock = StageClock(timings)
     cached = [confident(pm, min_confidence) for pm in load_all(pairs, output_dir / "matches", settings)]
     cached = stride_subsample(cached, keypoint_stride)
+    if lattices is not None:
+        cached = snap_pairs(cached, lattices)
     loaded = [pm for pm in cached if len(pm.confidence) >= min_matches]
     merged = merge_matches(loaded, quantum=quantum)
     keep = {k: v for k, v in merged.matches.items() if len(v) >= min_matches}  # after one-to-one

@@ -30,6 +30,9 @@ from .database import COLMAP_OFFSET  # COLMAP's pixel origin is the first pixel'
 
 #: An observation moved farther than this (pixels of the original image) keeps its position.
 MAX_SHIFT_PX = 4.0
+#: Triangulation angle (degrees) below which the filter after refinement drops a 3D point: COLMAP's
+#: mapper filter's own value.
+FILTER_MIN_TRI_ANGLE = 1.5
 
 
 @dataclass
@@ -114,11 +117,16 @@ def track_table(rec) -> list[list[tuple[int, int]]]:
     return tracks
 
 
-def refine_reconstruction(rec, matcher, image_dir, rounds: int = 1) -> RefinementStats:
+def refine_reconstruction(
+    rec, matcher, image_dir, rounds: int = 1, max_shift: float = MAX_SHIFT_PX, max_error: float | None = None
+) -> RefinementStats:
     """Refine the observations of ``rec`` (pycolmap Reconstruction, modified in place) with the
     ``matcher``'s network (:class:`affineformer.Matcher`: its loading, resizing and precision), then
     bundle-adjust; ``rounds`` times. ``image_dir``: the folder the reconstruction's image names are
-    relative to."""
+    relative to. ``max_shift``: observations the refiner moves farther keep their place.
+    ``max_error``: if given, after each round's bundle adjustment the 3D points with an observation
+    off by more than this (pixels) lose it, as the mapper's filter does, and the adjustment runs again
+    (the coarse reconstruction was mapped with a looser bound than the refined one should keep)."""
     from pathlib import Path
 
     import pycolmap
@@ -163,7 +171,7 @@ def refine_reconstruction(rec, matcher, image_dir, rounds: int = 1) -> Refinemen
             new = network_to_original(new, loaded[iid].scale).astype(np.float64) + COLMAP_OFFSET
             shift = np.linalg.norm(new - tgt_xy, axis=1)
             w, h = loaded[iid].original_size
-            ok = (shift <= MAX_SHIFT_PX) & np.isfinite(shift)
+            ok = (shift <= max_shift) & np.isfinite(shift)
             ok &= (new[:, 0] >= 0) & (new[:, 0] <= w) & (new[:, 1] >= 0) & (new[:, 1] <= h)
             points2D = rec.images[iid].points2D
             for (_, _, idx), xy, good in zip(items, new, ok, strict=True):
@@ -173,6 +181,9 @@ def refine_reconstruction(rec, matcher, image_dir, rounds: int = 1) -> Refinemen
             shifts += shift[ok].tolist()
         options = pycolmap.BundleAdjustmentOptions()
         pycolmap.bundle_adjustment(rec, options)
+        if max_error is not None:
+            pycolmap.ObservationManager(rec).filter_all_points3D(float(max_error), FILTER_MIN_TRI_ANGLE)
+            pycolmap.bundle_adjustment(rec, options)
     return RefinementStats(
         n_tracks, n_obs, moved, float(np.median(shifts)) if shifts else 0.0, before,
         float(rec.compute_mean_reprojection_error()),
