@@ -27,8 +27,8 @@ import sys
 from pathlib import Path
 
 #: round -> name -> (reconstruct options, kind); "accuracy" candidates must gain AUC@5, "speed" ones
-#: must save time at (almost) the same AUC@5 (docs/design.md "SfM defaults", rounds 1 and 2). Round 2
-#: runs on the defaults that round 1 adopted (``--min-confidence 0.8``).
+#: must save time at (almost) the same AUC@5, "either" ones pass as one or the other (docs/design.md
+#: "SfM defaults"). Each round runs on the defaults the rounds before it adopted.
 ROUNDS: dict[int, dict[str, tuple[list[str], str]]] = {
     1: {
         "refine-tracks-1": (["--refine-tracks", "1"], "accuracy"),
@@ -53,11 +53,15 @@ ROUNDS: dict[int, dict[str, tuple[list[str], str]]] = {
         "keypoint-stride-2": (["--keypoint-stride", "2"], "speed"),
         "refine-tracks-2": (["--refine-tracks", "2"], "accuracy"),
     },
+    6: {
+        "coarse-tracks": (["--coarse-tracks"], "either"),
+        "coarse-tracks-refine-2": (["--coarse-tracks", "--refine-tracks", "2"], "either"),
+    },
 }
 #: reconstruct options that act after matching: a run differing from another only in these can
 #: reuse its match cache.
 AFTER_MATCHING = {"--refine-tracks", "--min-confidence", "--quantum", "--min-matches", "--colmap-threads",
-                  "--max-error", "--keypoint-stride"}
+                  "--max-error", "--keypoint-stride", "--coarse-tracks"}
 MIN_GAIN = 1.0        # accuracy: pooled AUC@5 at least this much higher
 SPEED_SLACK = 0.5     # speed: pooled AUC@5 at most this much lower
 MIN_SAVING = 0.10     # speed: end-to-end time at least this share lower
@@ -81,12 +85,15 @@ def verdict(base: dict, cand: dict, kind: str) -> tuple[bool, str]:
     eps = 1e-9  # the bounds are inclusive; keep float rounding from deciding them
     gain = cand["auc@5"] - base["auc@5"] + eps
     saving = 1.0 - cand["seconds"] / base["seconds"] + eps
+    accurate = gain >= MIN_GAIN
+    fast = gain >= -SPEED_SLACK and saving >= MIN_SAVING
     if kind == "accuracy":
-        ok = gain >= MIN_GAIN
-        need = f"AUC@5 >= +{MIN_GAIN:g}"
-    else:
-        ok = gain >= -SPEED_SLACK and saving >= MIN_SAVING
-        need = f"AUC@5 >= -{SPEED_SLACK:g} and time >= {MIN_SAVING:.0%} lower"
+        ok, need = accurate, f"AUC@5 >= +{MIN_GAIN:g}"
+    elif kind == "speed":
+        ok, need = fast, f"AUC@5 >= -{SPEED_SLACK:g} and time >= {MIN_SAVING:.0%} lower"
+    else:  # "either": passes as an accuracy or as a speed candidate
+        ok = accurate or fast
+        need = f"AUC@5 >= +{MIN_GAIN:g}, or AUC@5 >= -{SPEED_SLACK:g} and time >= {MIN_SAVING:.0%} lower"
     line = (f"AUC@5 {base['auc@5']:.1f} -> {cand['auc@5']:.1f} ({gain:+.1f}), seconds {base['seconds']:.0f} "
             f"-> {cand['seconds']:.0f} ({-saving:+.0%}); needs {need}: {'pass' if ok else 'FAIL'}")
     return ok, line
@@ -150,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--output", default="runs/sfm-defaults")
     ap.add_argument("--no-sift", action="store_true", help="skip COLMAP's SIFT reference")
     ap.add_argument("--only-combined", default=None, metavar="ARGS")
-    ap.add_argument("--combined-kind", choices=("accuracy", "speed"), default="accuracy",
+    ap.add_argument("--combined-kind", choices=("accuracy", "speed", "either"), default="accuracy",
                     help="the rule that judges --only-combined (a combination with a speed candidate: speed)")
     ap.add_argument("--reuse", default=None, metavar="DIR",
                     help="an earlier --output with the same weights: its defaults' matches are reused "

@@ -142,6 +142,12 @@ def test_sfm_defaults_rule(load_script):
     assert script.verdict(base, {"auc@5": 49.5, "seconds": 180.0}, "speed")[0]
     assert not script.verdict(base, {"auc@5": 49.4, "seconds": 100.0}, "speed")[0]
     assert not script.verdict(base, {"auc@5": 60.0, "seconds": 181.0}, "speed")[0]
+    # "either" (round 6): as accurate, or as fast at the same AUC@5
+    assert script.verdict(base, {"auc@5": 51.0, "seconds": 400.0}, "either")[0]
+    assert script.verdict(base, {"auc@5": 49.5, "seconds": 180.0}, "either")[0]
+    assert not script.verdict(base, {"auc@5": 50.5, "seconds": 190.0}, "either")[0]
+    assert script.matching_options(shipped_flags := ["--weights", "default", "--coarse-tracks",
+                                                     "--refine-tracks", "2"]) == tuple(shipped_flags[:2])
     shipped = ["--weights", "default"]
     after = ["--refine-tracks", "1", "--min-confidence", "0.8"]
     assert script.matching_options(shipped + after) == tuple(shipped)
