@@ -47,9 +47,9 @@ def test_reconstruct_with_track_refinement(tmp_path, capsys):
     non-reference observations, bundle adjustment keeps every camera the mapping registered (5 or 6
     here), and the benchmark reads the refined model (its poses against the ground truth)."""
     seq = sfm.render_sequence("room", tmp_path / "cache", n_frames=6, size=(192, 144))
-    # every match and COLMAP's 4 px bounds (reconstruct's 0.8 floor and 1 px bound, chosen at 640x480,
-    # leave too few on frames this small to register 5: 3 of 6 at 1 px)
-    options = ["--refine-tracks", "1", "--min-confidence", "0", "--max-error", "4"]
+    # every match and COLMAP's 4 px bounds (reconstruct's 0.8 floor, 1 px bound and keypoint stride 2,
+    # chosen at 640x480, leave too few on frames this small to register 5: 3 of 6 at 1 px)
+    options = ["--refine-tracks", "1", "--min-confidence", "0", "--max-error", "4", "--keypoint-stride", "1"]
     poses, stats = sfm.run_affineformer(seq, tmp_path / "work", "sequential:2", options)
     out = capsys.readouterr().out
     line = next(ln for ln in out.splitlines() if ln.startswith("refined "))
@@ -92,7 +92,7 @@ def test_reconstruct_with_coarse_tracks(tmp_path, capsys):
     longer tracks than the 1 px merge (every image's keypoints are its cell centres in all pairs), the
     mapping runs at half a cell's diagonal, the refinement moves the observations and keeps the cameras."""
     seq = sfm.render_sequence("room", tmp_path / "cache", n_frames=6, size=(192, 144))
-    options = ["--refine-tracks", "1", "--min-confidence", "0", "--max-error", "4"]
+    options = ["--refine-tracks", "1", "--min-confidence", "0", "--max-error", "4", "--keypoint-stride", "1"]
     fine, fine_stats = sfm.run_affineformer(seq, tmp_path / "fine", "sequential:2", options)
     fine_out = capsys.readouterr().out
     shutil.copytree(tmp_path / "fine" / "matches", tmp_path / "coarse" / "matches")  # the same matches
