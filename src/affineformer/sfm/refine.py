@@ -37,8 +37,9 @@ FILTER_MIN_TRI_ANGLE = 1.5
 
 @dataclass
 class RefinementStats:
-    """Tracks and observations seen, observations moved, median shift (pixels), and the mean
-    reprojection error before and after the bundle adjustment."""
+    """Tracks and observations seen, observations moved and their median shift (pixels), all of the
+    last round, and the mean reprojection error before the first and after the last bundle
+    adjustment."""
 
     tracks: int
     observations: int
@@ -153,6 +154,7 @@ def refine_reconstruction(
     shifts: list[float] = []
     n_tracks = n_obs = moved = 0
     for _ in range(max(1, int(rounds))):
+        shifts, moved = [], 0  # the statistics are the last round's
         tracks = track_table(rec)
         n_tracks, n_obs = len(tracks), sum(len(t) for t in tracks)
         # group the non-reference observations by (reference image, target image)
