@@ -4,7 +4,7 @@ of docs/design.md "SfM defaults".
 
     python scripts/validate_sfm_defaults.py [--families room,street,plaza] [--frames 40]
         [--seed 777] [--weights default] [--output runs/sfm-defaults] [--only-combined ARGS] [--size WxH]
-        [--round N] [--combined-kind accuracy|speed]
+        [--round N] [--combined-kind accuracy|speed|either] [--sequences FAMILY[:SEED],...]
 
 Renders the sequences of stream ``--seed`` (never the benchmark's 150004), then runs ``reconstruct``
 with its current defaults and with each candidate of :data:`ROUNDS` on every sequence, and
@@ -20,6 +20,8 @@ those options only (the rule's check of the combination).
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import functools
 import json
 import shlex
 import shutil
@@ -57,11 +59,14 @@ ROUNDS: dict[int, dict[str, tuple[list[str], str]]] = {
         "coarse-tracks": (["--coarse-tracks"], "either"),
         "coarse-tracks-refine-2": (["--coarse-tracks", "--refine-tracks", "2"], "either"),
     },
+    7: {
+        "extend-tracks": (["--extend-tracks"], "accuracy"),
+    },
 }
 #: reconstruct options that act after matching: a run differing from another only in these can
 #: reuse its match cache.
 AFTER_MATCHING = {"--refine-tracks", "--min-confidence", "--quantum", "--min-matches", "--colmap-threads",
-                  "--max-error", "--keypoint-stride", "--coarse-tracks"}
+                  "--max-error", "--keypoint-stride", "--coarse-tracks", "--extend-tracks"}
 MIN_GAIN = 1.0        # accuracy: pooled AUC@5 at least this much higher
 SPEED_SLACK = 0.5     # speed: pooled AUC@5 at most this much lower
 MIN_SAVING = 0.10     # speed: end-to-end time at least this share lower
@@ -135,6 +140,15 @@ def run_variant(seq, work: Path, options: list[str], match_dirs: dict) -> tuple[
     return poses, stats, own + matching
 
 
+def sequence_list(spec: str, seed: int) -> list[tuple[str, int]]:
+    """``"room,street:785"`` -> ``[("room", seed), ("street", 785)]``."""
+    out = []
+    for item in spec.split(","):
+        family, _, own = item.strip().partition(":")
+        out.append((family, int(own) if own else seed))
+    return out
+
+
 def pooled(seqs, results: dict) -> dict:
     from affineformer.evaluation import sfm
 
@@ -152,6 +166,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--size", default="640x480", help="WxH (the rule's runs: 640x480)")
     ap.add_argument("--seed", type=int, default=777)
+    ap.add_argument("--sequences", default=None, metavar="FAMILY[:SEED],...",
+                    help="instead of --families: sequences of other streams too (street:785; the work folder "
+                    "and the reuse lookup are named street-785), the others of --seed")
     ap.add_argument("--weights", default="default")
     ap.add_argument("--cache-dir", default="~/.cache/affineformer/sfm")
     ap.add_argument("--output", default="runs/sfm-defaults")
@@ -168,14 +185,16 @@ def main(argv: list[str] | None = None) -> int:
     from affineformer.errors import UserError
     from affineformer.evaluation import sfm
 
-    if args.seed == sfm.SFM_SEED:
+    wanted = sequence_list(args.sequences or args.families, args.seed)
+    if any(seed == sfm.SFM_SEED for _, seed in wanted):
         raise UserError(f"stream {sfm.SFM_SEED} is the benchmark's: choose defaults on another")
     candidates = dict(ROUNDS[args.round])
     if args.only_combined is not None:
         candidates = {"combined": (shlex.split(args.only_combined), args.combined_kind)}
     size = tuple(int(v) for v in args.size.lower().split("x"))
-    seqs = [sfm.render_sequence(f, args.cache_dir, seed=args.seed, n_frames=args.frames, size=size)
-            for f in args.families.split(",")]
+    render = functools.partial(sfm.render_sequence, cache=args.cache_dir, n_frames=args.frames, size=size)
+    seqs = [dataclasses.replace(render(f, seed=seed), name=f if seed == args.seed else f"{f}-{seed}")
+            for f, seed in wanted]
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
     common = ["--weights", args.weights]
@@ -197,7 +216,8 @@ def main(argv: list[str] | None = None) -> int:
             seconds = sum(v for k, v in stats.items() if k.startswith("seconds_"))
             results.setdefault("colmap-sift", {})[seq.name] = (poses, stats, seconds)
     summary = {name: pooled(seqs, res) for name, res in results.items()}
-    print(f"stream {args.seed}, {', '.join(s.name for s in seqs)}, {args.frames} frames, sequential:5")
+    print(f"stream {args.seed}, {', '.join(s.name for s in seqs)} (name-N: stream N), {args.frames} frames, "
+          "sequential:5")
     cols = ("auc@5", "auc@10", "auc@20", "med.rot", "reg", "seconds")
     print(f"{'variant':20s} " + " ".join(f"{c:>7s}" for c in cols))
     for name, r in summary.items():

@@ -113,3 +113,44 @@ def test_reconstruct_with_coarse_tracks(tmp_path, capsys):
     assert stats["track_length"] > fine_stats["track_length"]
     errors = [r["rot"] for r in sfm.pairwise_errors(seq.poses(), coarse) if np.isfinite(r["rot"])]
     assert np.median(errors) < 3.0
+
+
+def test_track_extension_adds_true_observations(tmp_path, capsys):
+    """``extend_tracks`` on a refined model of 8 small rendered frames matched ``sequential:2``: it adds
+    observations in views the tracks never matched, the tracks get longer, and the added observations
+    lie where the rendered scene puts the reference observation's point as closely as the matched
+    ones do (median 0.46 px for both at this size; visibility checked by casting back)."""
+    import pycolmap
+
+    from affineformer.sfm.refine import refine_reconstruction, track_table
+
+    size = (192, 144)
+    seq = sfm.render_sequence("room", tmp_path / "cache", n_frames=8, size=size)
+    options = ["--min-confidence", "0", "--max-error", "4", "--keypoint-stride", "1"]
+    sfm.run_affineformer(seq, tmp_path / "work", "sequential:2", options)
+    capsys.readouterr()
+    rec = pycolmap.Reconstruction(str(tmp_path / "work" / "sparse" / "0"))
+    counts = {iid: len(rec.images[iid].points2D) for iid in rec.reg_image_ids()}
+    length = rec.compute_mean_track_length()
+    stats = refine_reconstruction(rec, Matcher("light", device="cpu"), seq.frames, max_error=1.0, extend=True)
+    assert stats.added > 100 and rec.compute_mean_track_length() > length + 0.3
+
+    scene, _, K, T = sfm.sequence_setup("room", sfm.SFM_SEED, 8, size)
+    frame = {rec.images[iid].name: k for iid in rec.reg_image_ids() for k, n in enumerate(seq.names)
+             if n == rec.images[iid].name}
+    errors: dict[bool, list[float]] = {True: [], False: []}  # added, matched
+    for t in track_table(rec).values():
+        ref_iid, ref_idx = t[0]
+        if ref_idx >= counts[ref_iid]:
+            continue
+        ref_xy = np.asarray(rec.images[ref_iid].points2D[ref_idx].xy) - 0.5  # COLMAP -> our pixels
+        for iid, idx in t[1:]:
+            a, b = frame[rec.images[ref_iid].name], frame[rec.images[iid].name]
+            on, uv, z = transfer_pixels(scene, K, T[a], T[b], ref_xy[None])
+            back = cast_pixels(scene, K, T[b], uv)["depth"]
+            if on[0] and abs(back[0] - z[0]) < 1e-3 * z[0]:  # visible in the target
+                xy = np.asarray(rec.images[iid].points2D[idx].xy) - 0.5
+                errors[idx >= counts[iid]].append(float(np.linalg.norm(xy - uv[0])))
+    assert len(errors[True]) > 50
+    added, matched = (np.median(errors[k]) for k in (True, False))
+    assert added < 0.75 and added < 1.25 * matched  # as accurate as the matched, refined observations

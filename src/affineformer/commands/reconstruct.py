@@ -106,6 +106,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "and keep what fits --max-error (Detector-Free SfM's coarse-to-fine scheme; needs --refine-tracks)",
     )
     p.add_argument(
+        "--extend-tracks", action="store_true",
+        help="after each refinement round, add observations in covisible views a track never matched, "
+        "where the refiner finds the reference's content within --max-error of the projection and back "
+        "(affineformer.sfm.refine.extend_tracks; needs --refine-tracks)",
+    )
+    p.add_argument(
         "--export-hloc", metavar="DIR", default=None,
         help="also write the merged keypoints and matches as hloc's features.h5 / matches.h5 into DIR",
     )
@@ -131,6 +137,8 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--refine-tracks must be at least 0, got {args.refine_tracks}")
     if args.refine_tracks > 0 and args.backend != "torch":
         raise UserError("--refine-tracks reads the network's fine features: use --backend torch")
+    if args.extend_tracks and args.refine_tracks < 1:
+        raise UserError("--extend-tracks needs the track refinement (--refine-tracks 1 or more)")
     if args.coarse_tracks and args.refine_tracks < 1:
         raise UserError("--coarse-tracks needs the track refinement (--refine-tracks 1 or more)")
     if args.quantum <= 0:
@@ -267,7 +275,7 @@ def refine_model(args: argparse.Namespace, images, model_path, match_fn=None, ma
     stats = refine_reconstruction(
         rec, matcher, images, rounds=args.refine_tracks,
         max_shift=max(MAX_SHIFT_PX, map_error + args.max_error) if loose else MAX_SHIFT_PX,
-        max_error=args.max_error if loose else None,
+        max_error=args.max_error if loose or args.extend_tracks else None, extend=args.extend_tracks,
     )
     tmp = unique_temp_path(model_path)
     tmp.mkdir()
@@ -284,6 +292,7 @@ def refine_model(args: argparse.Namespace, images, model_path, match_fn=None, ma
         f"refined {stats.moved} of {stats.observations} observations of {stats.tracks} tracks (median shift "
         f"{stats.median_shift_px:.2f} px); mean reprojection error {stats.reprojection_before:.3f} -> "
         f"{stats.reprojection_after:.3f} px"
+        + (f"; {stats.added} observations added by track extension" if args.extend_tracks else "")
     )
 
 

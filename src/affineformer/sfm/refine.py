@@ -33,6 +33,8 @@ MAX_SHIFT_PX = 4.0
 #: Triangulation angle (degrees) below which the filter after refinement drops a 3D point: COLMAP's
 #: mapper filter's own value.
 FILTER_MIN_TRI_ANGLE = 1.5
+#: Images sharing at least this many 3D points count as covisible for :func:`extend_tracks`.
+MIN_COVISIBLE = 50
 
 
 @dataclass
@@ -47,6 +49,7 @@ class RefinementStats:
     median_shift_px: float
     reprojection_before: float
     reprojection_after: float
+    added: int = 0  # observations added by extend_tracks in the last round
 
 
 def refine_to_reference(model, feat_ref, feat_tgt, pts_ref, pts_tgt, iterations: int | None = None):
@@ -88,9 +91,9 @@ def fine_map(model, image: np.ndarray, device, precision: str):
     return f
 
 
-def track_table(rec) -> list[list[tuple[int, int]]]:
-    """Per 3D point of ``rec`` (pycolmap Reconstruction) with at least two observations, its
-    observations ``(image_id, point2D_idx)``, the reference (smallest reprojection error) first.
+def track_table(rec) -> dict[int, list[tuple[int, int]]]:
+    """3D point id -> its observations ``(image_id, point2D_idx)``, the reference (smallest reprojection
+    error) first, for the points of ``rec`` (pycolmap Reconstruction) with at least two observations.
 
     The reprojection errors are computed per image in one batched projection (not per observation:
     a 40-frame semi-dense model holds about 400 k observations)."""
@@ -108,18 +111,19 @@ def track_table(rec) -> list[list[tuple[int, int]]]:
         cam = xyz @ T[:, :3].T + T[:, 3]
         proj = np.asarray(rec.cameras[im.camera_id].img_from_cam(cam, check_cheirality=False), np.float64)
         errors.update(zip(((iid, i) for i in idxs), np.linalg.norm(proj - xy, axis=1).tolist(), strict=True))
-    tracks = []
+    tracks = {}
     for pid in sorted(rec.points3D):
         obs = [(int(e.image_id), int(e.point2D_idx)) for e in rec.points3D[pid].track.elements]
         if len(obs) < 2:
             continue
         k = int(np.argmin([errors.get(o, np.inf) for o in obs]))
-        tracks.append([obs[k]] + obs[:k] + obs[k + 1:])
+        tracks[int(pid)] = [obs[k]] + obs[:k] + obs[k + 1:]
     return tracks
 
 
 def refine_reconstruction(
-    rec, matcher, image_dir, rounds: int = 1, max_shift: float = MAX_SHIFT_PX, max_error: float | None = None
+    rec, matcher, image_dir, rounds: int = 1, max_shift: float = MAX_SHIFT_PX, max_error: float | None = None,
+    extend: bool = False,
 ) -> RefinementStats:
     """Refine the observations of ``rec`` (pycolmap Reconstruction, modified in place) with the
     ``matcher``'s network (:class:`affineformer.Matcher`: its loading, resizing and precision), then
@@ -127,7 +131,9 @@ def refine_reconstruction(
     relative to. ``max_shift``: observations the refiner moves farther keep their place.
     ``max_error``: if given, after each round's bundle adjustment the 3D points with an observation
     off by more than this (pixels) lose it, as the mapper's filter does, and the adjustment runs again
-    (the coarse reconstruction was mapped with a looser bound than the refined one should keep)."""
+    (the coarse reconstruction was mapped with a looser bound than the refined one should keep).
+    ``extend``: after each round, :func:`extend_tracks` (needs ``max_error``), then bundle adjustment,
+    the filter and bundle adjustment again."""
     from pathlib import Path
 
     import pycolmap
@@ -136,6 +142,8 @@ def refine_reconstruction(
     from ..io import network_to_original
     from ..runtime import autocast
 
+    if extend and max_error is None:
+        raise ValueError("extending tracks needs max_error")
     model = matcher.model
     names = {iid: rec.images[iid].name for iid in rec.reg_image_ids()}
     loaded = {iid: matcher.load(Path(image_dir) / name, name) for iid, name in names.items()}
@@ -150,16 +158,34 @@ def refine_reconstruction(
         s = np.asarray(loaded[iid].scale, np.float64)
         return (np.asarray(xy, np.float64) - COLMAP_OFFSET + 0.5) / s - 0.5
 
+    def refined(ref_iid: int, iid: int, ref_xy: np.ndarray, start_xy: np.ndarray):
+        """Where ``ref_xy`` (COLMAP pixels of ``ref_iid``) lies in ``iid``, from ``start_xy``: the
+        refined COLMAP pixels ``(K, 2)`` and whether each lies inside the image."""
+        with torch.inference_mode(), autocast(matcher.precision, matcher.device):
+            new = refine_to_reference(model, fmap(ref_iid), fmap(iid), to_net(ref_iid, ref_xy),
+                                      to_net(iid, start_xy)).float().cpu().numpy()
+        new = network_to_original(new, loaded[iid].scale).astype(np.float64) + COLMAP_OFFSET
+        w, h = loaded[iid].original_size
+        inside = np.isfinite(new).all(1) & (new[:, 0] >= 0) & (new[:, 0] <= w) & (new[:, 1] >= 0)
+        return new, inside & (new[:, 1] <= h)
+
+    def adjust() -> None:
+        options = pycolmap.BundleAdjustmentOptions()
+        pycolmap.bundle_adjustment(rec, options)
+        if max_error is not None:
+            pycolmap.ObservationManager(rec).filter_all_points3D(float(max_error), FILTER_MIN_TRI_ANGLE)
+            pycolmap.bundle_adjustment(rec, options)
+
     before = float(rec.compute_mean_reprojection_error())
     shifts: list[float] = []
-    n_tracks = n_obs = moved = 0
+    n_tracks = n_obs = moved = added = 0
     for _ in range(max(1, int(rounds))):
         shifts, moved = [], 0  # the statistics are the last round's
         tracks = track_table(rec)
-        n_tracks, n_obs = len(tracks), sum(len(t) for t in tracks)
+        n_tracks, n_obs = len(tracks), sum(len(t) for t in tracks.values())
         # group the non-reference observations by (reference image, target image)
         groups: dict[tuple[int, int], list[tuple[int, int, int]]] = defaultdict(list)
-        for t in tracks:
+        for t in tracks.values():
             ref_iid, ref_idx = t[0]
             for iid, idx in t[1:]:
                 groups[(ref_iid, iid)].append((ref_idx, iid, idx))
@@ -167,26 +193,97 @@ def refine_reconstruction(
             ref_points, tgt_points = rec.images[ref_iid].points2D, rec.images[iid].points2D
             ref_xy = np.array([ref_points[r].xy for r, _, _ in items])
             tgt_xy = np.array([tgt_points[i].xy for _, _, i in items])
-            with torch.inference_mode(), autocast(matcher.precision, matcher.device):
-                new = refine_to_reference(model, fmap(ref_iid), fmap(iid), to_net(ref_iid, ref_xy),
-                                          to_net(iid, tgt_xy)).float().cpu().numpy()
-            new = network_to_original(new, loaded[iid].scale).astype(np.float64) + COLMAP_OFFSET
+            new, inside = refined(ref_iid, iid, ref_xy, tgt_xy)
             shift = np.linalg.norm(new - tgt_xy, axis=1)
-            w, h = loaded[iid].original_size
-            ok = (shift <= max_shift) & np.isfinite(shift)
-            ok &= (new[:, 0] >= 0) & (new[:, 0] <= w) & (new[:, 1] >= 0) & (new[:, 1] <= h)
+            ok = (shift <= max_shift) & inside
             points2D = rec.images[iid].points2D
             for (_, _, idx), xy, good in zip(items, new, ok, strict=True):
                 if good:
                     points2D[idx].xy = xy
             moved += int(ok.sum())
             shifts += shift[ok].tolist()
-        options = pycolmap.BundleAdjustmentOptions()
-        pycolmap.bundle_adjustment(rec, options)
-        if max_error is not None:
-            pycolmap.ObservationManager(rec).filter_all_points3D(float(max_error), FILTER_MIN_TRI_ANGLE)
-            pycolmap.bundle_adjustment(rec, options)
+        adjust()
+        if extend:
+            added = extend_tracks(rec, refined, float(max_error))
+            adjust()
     return RefinementStats(
         n_tracks, n_obs, moved, float(np.median(shifts)) if shifts else 0.0, before,
-        float(rec.compute_mean_reprojection_error()),
+        float(rec.compute_mean_reprojection_error()), added,
     )
+
+
+def covisible_images(rec, min_shared: int = MIN_COVISIBLE) -> dict[int, set[int]]:
+    """Registered image id -> the other registered images that share at least ``min_shared`` 3D points
+    with it (the view graph of the model)."""
+    from scipy import sparse
+
+    ids = sorted(int(i) for i in rec.reg_image_ids())
+    col = {iid: k for k, iid in enumerate(ids)}
+    rows, cols = [], []
+    for k, pid in enumerate(rec.point3D_ids()):
+        for e in rec.points3D[pid].track.elements:
+            if int(e.image_id) in col:
+                rows.append(col[int(e.image_id)])
+                cols.append(k)
+    shape = (len(ids), max(cols, default=-1) + 1)
+    m = sparse.csr_matrix((np.ones(len(rows), np.float32), (rows, cols)), shape=shape)
+    shared = (m @ m.T).toarray()
+    return {a: {ids[j] for j in np.flatnonzero(shared[i] >= min_shared) if j != i} for i, a in enumerate(ids)}
+
+
+def extend_tracks(rec, refined, max_error: float, min_shared: int = MIN_COVISIBLE) -> int:
+    """Add observations to the tracks of ``rec`` in the views that see their point but never matched it.
+
+    A semi-dense track spans only the pairs of the image whose coarse grid it started on (with
+    ``sequential:5`` at most six frames), so its triangulation angles stay small when the camera moves
+    slowly. For every track, in each image covisible with its reference view (:func:`covisible_images`)
+    that the track lacks and where its point projects in front of the camera and inside the image,
+    the refiner looks for the reference's content starting at the projection (``refined``, as in
+    :func:`refine_reconstruction`); the observation is added where it finds it within ``max_error``
+    pixels of the projection (appearance and geometry agree: the test of COLMAP's track completion,
+    ``complete_max_reproj_error``, with the refiner in place of a stored match) and where refining the
+    found content back into the reference view lands within ``max_error`` of the reference point (a
+    cycle check against occluded or ambiguous views, where a refiner that does not see its content
+    may stay near its start). Returns how many observations were added.
+    """
+    import pycolmap
+
+    neighbours = covisible_images(rec, min_shared)
+    # (reference image, target image) -> [(point id, reference point2D index)]
+    groups: dict[tuple[int, int], list[tuple[int, int]]] = defaultdict(list)
+    for pid, t in track_table(rec).items():
+        (ref_iid, ref_idx), seen = t[0], {iid for iid, _ in t}
+        for iid in neighbours.get(ref_iid, ()):
+            if iid not in seen:
+                groups[(ref_iid, iid)].append((pid, ref_idx))
+    added = 0
+    for (ref_iid, iid), items in groups.items():
+        im = rec.images[iid]
+        cam = rec.cameras[im.camera_id]
+        xyz = np.array([rec.points3D[pid].xyz for pid, _ in items], np.float64)
+        T = np.asarray(im.cam_from_world().matrix(), np.float64)
+        local = xyz @ T[:, :3].T + T[:, 3]
+        front = local[:, 2] > 1e-6
+        proj = np.full((len(items), 2), np.nan)
+        if front.any():
+            proj[front] = np.asarray(cam.img_from_cam(local[front], check_cheirality=False), np.float64)
+        inside = front & np.isfinite(proj).all(1)
+        inside &= (proj[:, 0] >= 0) & (proj[:, 0] <= cam.width)
+        inside &= (proj[:, 1] >= 0) & (proj[:, 1] <= cam.height)
+        if not inside.any():
+            continue
+        sel = np.flatnonzero(inside)
+        ref_points = rec.images[ref_iid].points2D
+        ref_xy = np.array([ref_points[items[k][1]].xy for k in sel])
+        new, ok = refined(ref_iid, iid, ref_xy, proj[sel])
+        ok &= np.linalg.norm(new - proj[sel], axis=1) <= max_error
+        if ok.any():  # and back: the target's content there must lead to the reference point again
+            back, ok_back = refined(iid, ref_iid, new[ok], ref_xy[ok])
+            ok[ok] = ok_back & (np.linalg.norm(back - ref_xy[ok], axis=1) <= max_error)
+        points2D = im.points2D
+        for k, xy in zip(sel[ok], new[ok], strict=True):
+            idx = len(points2D)
+            points2D.append(pycolmap.Point2D(xy))
+            rec.add_observation(items[k][0], pycolmap.TrackElement(iid, idx))
+            added += 1
+    return added
