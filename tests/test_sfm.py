@@ -15,7 +15,7 @@ from affineformer.sfm.database import (
     verify_matches,
     write_database,
 )
-from affineformer.sfm.merge import first_image_lattices, one_to_one, quantize_keypoints, stride_subsample
+from affineformer.sfm.merge import coarse_lattice, one_to_one, quantize_keypoints, stride_subsample
 from affineformer.sfm.pipeline import load_all, match_pairs, reconstruct_from_cache
 
 # ----------------------------------------------------------------------------------------------
@@ -216,9 +216,10 @@ def test_stride_subsample_keeps_the_same_cells_in_every_pair():
     grid = np.stack(np.meshgrid(np.arange(1, 41), np.arange(2, 32)), -1).reshape(-1, 2)  # 40 x 30 cells
     # two pairs with the first image "a", each seeing its own random 60 % of the cells
     pairs = [_grid_pair("a", n, grid[rng.random(len(grid)) < 0.6], rng) for n in ("b", "c")]
-    origin, step = first_image_lattices(pairs)["a"]
-    np.testing.assert_allclose(step, [8.0, 8.0])
-    kept = stride_subsample(pairs, 2)
+    lattices = {"a": coarse_lattice((1.0, 1.0))}
+    origin, step = lattices["a"]
+    np.testing.assert_allclose([origin, step], [[3.5, 3.5], [8.0, 8.0]])
+    kept = stride_subsample(pairs, 2, lattices)
     for before, after in zip(pairs, kept, strict=True):
         node = (after.keypoints0 - origin) / 8.0
         assert np.all(np.round(node) % 2 == 0)  # only every second node in x and in y
@@ -232,15 +233,23 @@ def test_stride_subsample_keeps_the_same_cells_in_every_pair():
     kept0, kept1 = ({tuple(k) for k in pm.keypoints0} for pm in kept)
     assert common and all((k in kept0) == (k in kept1) for k in common)
     assert sum(k in kept0 for k in common) > 0.2 * len(common)
-    assert stride_subsample(pairs, 1) == pairs
+    assert stride_subsample(pairs, 1, {}) == pairs
 
 
-def test_stride_subsample_refuses_keypoints_off_the_grid():
+def test_stride_subsample_thins_a_pair_off_the_grid_by_the_nearest_node():
+    """A prewarped pair's first-image keypoints are not cell centres: they are kept by their nearest
+    node, so about a quarter of them survive, spread over the image; at 2x downscaling the lattice
+    is twice as coarse in original pixels."""
     rng = np.random.default_rng(1)
-    pm = _grid_pair("a", "b", np.array([[1, 1], [2, 1], [4, 3]]), rng)
-    off = PairMatches("a", "b", pm.keypoints0 + [[0, 0], [0.3, 0], [0, 0]], pm.keypoints1, pm.confidence)
-    with pytest.raises(UserError, match="not on one grid"):
-        stride_subsample([off], 2)
+    k0 = rng.uniform(0, 640, (4000, 2))
+    pm = PairMatches("a", "b", k0, k0 + 1.0, rng.uniform(0.5, 1, len(k0)))
+    lattices = {"a": coarse_lattice((2.0, 2.0))}
+    np.testing.assert_allclose(lattices["a"], [[7.5, 7.5], [16.0, 16.0]])  # network 3.5 -> (3.5+.5)*2-.5
+    (kept,) = stride_subsample([pm], 2, lattices)
+    assert 0.2 * len(k0) < len(kept.confidence) < 0.3 * len(k0)
+    node = np.round((kept.keypoints0 - 7.5) / 16.0)
+    assert np.all(node % 2 == 0)
+    assert np.abs(kept.keypoints0 - (7.5 + 16.0 * node)).max() <= 8.0 + 1e-9
 
 
 # ----------------------------------------------------------------------------------------------

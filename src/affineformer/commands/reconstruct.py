@@ -180,8 +180,10 @@ def run(args: argparse.Namespace) -> int:
             return 0
 
     lattices, map_error = None, args.max_error
+    if args.coarse_tracks or args.keypoint_stride > 1:
+        lattices, cell_error = coarse_lattices(args, images, names)
     if args.coarse_tracks:
-        lattices, map_error = coarse_lattices(args, images, names)
+        map_error = cell_error
         print(f"coarse tracks: mapping at {map_error:.2f} px, then refinement to {args.max_error:g} px")
     with colmap_log(verbose=not args.quiet):
         merged, verified, summary = reconstruct_from_cache(
@@ -198,6 +200,7 @@ def run(args: argparse.Namespace) -> int:
             min_confidence=getattr(args, "min_confidence", 0.0),
             keypoint_stride=args.keypoint_stride,
             lattices=lattices,
+            coarse_tracks=args.coarse_tracks,
         )
     if args.export_hloc is not None:
         from ..sfm.hloc_io import write_hloc
@@ -237,7 +240,7 @@ def write_timings(output, timings: dict[str, float]) -> None:
 
 
 def coarse_lattices(args: argparse.Namespace, images, names) -> tuple[dict, float]:
-    """Each image's coarse cell centres at the size the matcher gives it (``--max-size``) and the
+    """Each image's coarse cell centres at the size the matcher gives it (``--max-size``), and the
     mapping bound of ``--coarse-tracks``: half the largest cell diagonal in original pixels (the
     farthest a keypoint moves to its cell centre), or ``--max-error`` if that is larger."""
     import numpy as np

@@ -13,8 +13,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import UserError
-
 Pair = tuple[str, str]
 
 
@@ -118,62 +116,27 @@ def merge_matches(pairs: Iterable[PairMatches], quantum: float = 1.0) -> MergedM
     return MergedMatches(keypoints=keypoints, matches=matches, scores=scores)
 
 
-def first_image_lattices(pairs: Iterable[PairMatches]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Per image, the lattice its keypoints lie on where it is the *first* image of a pair.
-
-    The coarse matcher keeps the first image's keypoints at the centres of its coarse cells (8 px at
-    network resolution), refining only the second image's, so every pair that starts at one image
-    puts its keypoints on one lattice. Read from the data: per axis, the smallest gap between the
-    distinct coordinates of all those pairs together, and the smallest coordinate as origin.
-
-    Returns:
-        image name -> ``(origin (2,), step (2,))`` in pixels.
-
-    Raises:
-        UserError: an image's first-image keypoints do not lie on one lattice (not a coarse-grid matcher).
-    """
-    pooled: dict[str, list[np.ndarray]] = {}
-    for pm in pairs:
-        pooled.setdefault(pm.name0, []).append(np.asarray(pm.keypoints0, np.float64).reshape(-1, 2))
-    out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-    for name, chunks in pooled.items():
-        pts = np.concatenate(chunks)
-        if len(pts) == 0:
-            continue
-        origin, step = np.zeros(2), np.ones(2)
-        for axis in range(2):
-            u = np.unique(np.round(pts[:, axis], 3))
-            gaps = np.diff(u)
-            origin[axis], step[axis] = u[0], (gaps.min() if len(gaps) else 1.0)
-            k = (u - u[0]) / step[axis]
-            if np.abs(k - np.round(k)).max() > 1e-2:
-                raise UserError(
-                    f"{name}: its keypoints as first image of a pair are not on one grid; --keypoint-stride "
-                    "needs a coarse-grid matcher's matches"
-                )
-        out[name] = (origin, step)
-    return out
-
-
-def stride_subsample(pairs: Iterable[PairMatches], stride: int) -> list[PairMatches]:
+def stride_subsample(
+    pairs: Iterable[PairMatches], stride: int, lattices: dict[str, tuple[np.ndarray, np.ndarray]]
+) -> list[PairMatches]:
     """Keep the matches whose first-image keypoint lies on every ``stride``-th node of that image's
-    lattice (:func:`first_image_lattices`) along both axes: about ``1 / stride**2`` of them.
+    coarse lattice (``lattices``: name -> :func:`coarse_lattice`) along both axes, the node nearest to
+    it for a keypoint off the lattice: about ``1 / stride**2`` of them.
 
-    The nodes kept depend on the image only, never on the pair, so the pairs that share a first image
-    keep the same keypoints of it and its tracks stay whole; ``stride`` 1 returns the pairs unchanged.
+    The coarse matcher keeps the first image's keypoints at its cell centres and refines only the
+    second image's, so the nodes kept depend on the image only, never on the pair: the pairs that
+    share a first image keep the same keypoints of it and its tracks stay whole. (A pair whose first
+    pass was replaced by a prewarped one has its first-image keypoints off the lattice; it is thinned
+    by the nearest node.) ``stride`` 1 returns the pairs unchanged.
     """
     pairs = list(pairs)
     if stride < 1:
         raise ValueError("stride must be at least 1")
     if stride == 1:
         return pairs
-    lattices = first_image_lattices(pairs)
     out = []
     for pm in pairs:
         k0 = np.asarray(pm.keypoints0, np.float64).reshape(-1, 2)
-        if len(k0) == 0:
-            out.append(pm)
-            continue
         origin, step = lattices[pm.name0]
         node = np.round((k0 - origin) / step).astype(np.int64)
         keep = np.all(node % stride == 0, axis=1)

@@ -132,14 +132,16 @@ def reconstruct_from_cache(
     max_error: float = 4.0,
     keypoint_stride: int = 1,
     lattices: dict | None = None,
+    coarse_tracks: bool = False,
 ) -> tuple[MergedMatches, int, ReconstructionSummary]:
     """Merge the cached pairs with at least ``min_matches`` matches of confidence ``min_confidence``
     or more, write and verify the database, map.
 
-    ``keypoint_stride``: keep only the matches on every N-th node of each first image's coarse grid
-    (:func:`~affineformer.sfm.merge.stride_subsample`; 1 keeps all). ``lattices``: if given (name ->
-    :func:`~affineformer.sfm.merge.coarse_lattice`), every keypoint is moved to its coarse cell centre
-    first (:func:`~affineformer.sfm.merge.snap_pairs`, the coarse tracks of Detector-Free SfM).
+    ``lattices``: name -> :func:`~affineformer.sfm.merge.coarse_lattice`, each image's coarse cell
+    centres (needed by the next two). ``keypoint_stride``: keep only the matches on every N-th node of
+    each first image's lattice (:func:`~affineformer.sfm.merge.stride_subsample`; 1 keeps all).
+    ``coarse_tracks``: every keypoint is moved to its cell centre first
+    (:func:`~affineformer.sfm.merge.snap_pairs`, the coarse tracks of Detector-Free SfM).
     ``num_threads``: threads of COLMAP's verification and mapping (-1: all). ``max_error``: COLMAP's
     pixel error bound in both (:func:`~affineformer.sfm.database.mapping_options`). ``timings``: if given,
     receives the seconds of each stage (``merge``, ``database``, ``verification``, ``mapping``).
@@ -152,8 +154,10 @@ def reconstruct_from_cache(
     output_dir = Path(output_dir)
     clock = StageClock(timings)
     cached = [confident(pm, min_confidence) for pm in load_all(pairs, output_dir / "matches", settings)]
-    cached = stride_subsample(cached, keypoint_stride)
-    if lattices is not None:
+    if (keypoint_stride > 1 or coarse_tracks) and lattices is None:
+        raise ValueError("keypoint_stride > 1 and coarse_tracks need the images' lattices")
+    cached = stride_subsample(cached, keypoint_stride, lattices or {})
+    if coarse_tracks:
         cached = snap_pairs(cached, lattices)
     loaded = [pm for pm in cached if len(pm.confidence) >= min_matches]
     merged = merge_matches(loaded, quantum=quantum)
