@@ -61,6 +61,7 @@ ROUNDS: dict[int, dict[str, tuple[list[str], str]]] = {
     },
     7: {
         "extend-tracks": (["--extend-tracks"], "accuracy"),
+        "keypoint-stride-1": (["--keypoint-stride", "1"], "accuracy"),
     },
 }
 #: reconstruct options that act after matching: a run differing from another only in these can
