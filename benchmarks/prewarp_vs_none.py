@@ -1,6 +1,7 @@
 """The shipped prewarp mode against ``--prewarp none`` on every benchmark of the project, one run.
 
     python benchmarks/prewarp_vs_none.py [--max-pairs 24] [--output runs/prewarp-vs-none.json]
+        [--weights FILE]
 
 Both rows are the shipped matcher (weights, threshold, calibration, precision "auto"); only the
 prewarp differs. Benchmarks: ``real`` (val and test; build them with scripts/build_real_benchmark.py),
@@ -22,6 +23,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--max-pairs", type=int, default=24)
     ap.add_argument("--output", default=None, help="write all results as JSON here")
+    ap.add_argument("--weights", default="default",
+                    help="a weights file with its inference defaults (default: the shipped one)")
     args = ap.parse_args(argv)
 
     from affineformer.evaluation.benchmarks import build_benchmark
@@ -36,9 +39,9 @@ def main(argv: list[str] | None = None) -> int:
         ("synthetic-homography", "homography", "synthetic", None, args.max_pairs, "test"),
         ("held-out-photos", "homography", "synthetic", photos, args.max_pairs, "test"),
     ]
-    shipped = build_method("affineformer")
+    shipped = build_method("affineformer", weights=args.weights)
     shipped.name = f"shipped ({shipped.matcher.prewarp})"
-    single = build_method("affineformer", prewarp="none")
+    single = build_method("affineformer", weights=args.weights, prewarp="none")
     single.name = "none"
     results, lines = {}, []
     for label, task, name, root, max_pairs, split in specs:

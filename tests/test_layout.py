@@ -55,18 +55,18 @@ def test_training_imports_the_network_never_the_reverse():
 
 
 def test_sample_pair_gives_the_same_matches_as_before_the_move(tmp_path):
-    """``affineformer match`` on the bundled pair with the shipped defaults (threshold 0.01, four
-    refinement passes, homography prewarp) in fp32, the only precision there was. Before the network
-    moved into affineformer.model and the prewarp into the matcher layer: 2573 matches, 2559 within
-    3 px of the pair's homography."""
+    """``affineformer match`` on the bundled pair with the shipped weights and defaults in fp32, pinned.
+    The stage-7 file (threshold 0.01) gave 2573 matches, 2559 within 3 px of the pair's homography,
+    before and after the network moved into affineformer.model and the prewarp into the matcher layer;
+    v2 (threshold 0.02, docs/weights.md) gives 2566 and 2561."""
     out = tmp_path / "m.npz"
     pair = [str(ASSETS / "sample0.jpg"), str(ASSETS / "sample1.jpg")]
     assert main(["match", *pair, "-o", str(out), "--device", "cpu", "--precision", "fp32"]) == 0
     res = np.load(out)
     k0, k1 = res["keypoints0"].astype(np.float64), res["keypoints1"].astype(np.float64)
     err = homography_transfer_error(np.loadtxt(ASSETS / "sample_H_0to1.txt"), k0, k1)
-    assert len(k0) == 2573
-    assert int(np.sum(err < 3)) == 2559
+    assert len(k0) == 2566
+    assert int(np.sum(err < 3)) == 2561
 
 
 def test_public_names_stay_where_users_import_them():

@@ -79,7 +79,9 @@ def test_exported_graph_reproduces_pytorch_on_the_sample_pair(matchers, sample):
     # the same coarse matches, in the same order
     np.testing.assert_array_equal(got["keypoints0"], ref["keypoints0"])
     assert np.abs(got["keypoints1"] - ref["keypoints1"]).max() < TOL_PX
-    assert np.abs(got["confidence"] - ref["confidence"]).max() < 1e-3
+    # the dual-softmax products differ by reduction order between the runtimes: 4e-3 at most with the
+    # v2 weights (sharper scores), the bound the other comparisons here use
+    assert np.abs(got["confidence"] - ref["confidence"]).max() < 5e-3
 
 
 @pytest.mark.parametrize(
@@ -88,8 +90,9 @@ def test_exported_graph_reproduces_pytorch_on_the_sample_pair(matchers, sample):
 def test_dynamic_sizes(matchers, sample, size0, size1):
     """Two other sizes, the images of a pair differing in size, sides not multiples of 32 (padded and
     masked by the backend). Scores differ by up to a few 1e-3 (the graph's plain dual softmax against
-    eager inference's chunked, in-place one), so a match or two at the threshold may flip, and a
-    low-score match whose row has two near-equal columns may pick the other target cell."""
+    eager inference's chunked, in-place one; up to 8e-3 with the v2 weights' sharper scores), so a few
+    matches at the threshold may flip (98.8 % shared at the small size with v2), and a low-score match
+    whose row has two near-equal columns may pick the other target cell."""
     torch_m, onnx_m = matchers
     im0 = cv2.resize(sample[0], size0, interpolation=cv2.INTER_AREA)
     im1 = cv2.resize(sample[1], size1, interpolation=cv2.INTER_AREA)
@@ -97,19 +100,20 @@ def test_dynamic_sizes(matchers, sample, size0, size1):
     got = _network_outputs(onnx_m.model, im0, im1)
     assert len(ref["keypoints0"]) > 100
     share, gap, conf_gap, conf = _compare(ref, got)
-    assert share >= 0.99
-    assert (gap < TOL_PX).mean() >= 0.99 and conf_gap.max() < 5e-3
+    assert share >= 0.98
+    assert (gap < TOL_PX).mean() >= 0.99 and conf_gap.max() < 1e-2
     assert np.all(conf[gap >= TOL_PX] < 0.05)  # only near-ties of low score move to another cell
     assert got["keypoints1"][:, 0].max() <= size1[0] - 1 and got["keypoints1"][:, 1].max() <= size1[1] - 1
 
 
 def test_threshold_is_a_graph_input(matchers, sample):
     torch_m, onnx_m = matchers
+    own = onnx_m.model.config.match_threshold
     onnx_m.model.with_threshold(0.2)
     try:
         got = _network_outputs(onnx_m.model, *sample)
     finally:
-        onnx_m.model.with_threshold(0.01)
+        onnx_m.model.with_threshold(own)
     ref = _network_outputs(torch_m.model, *sample)
     keep = ref["confidence"] > 0.2
     assert 0 < len(got["keypoints0"]) < len(ref["keypoints0"])
@@ -132,12 +136,13 @@ def test_matcher_with_the_shipped_defaults_matches_like_torch(exported, sample):
 def test_no_match_above_the_threshold_gives_zero_matches(matchers, sample):
     """K = 0 through the graph's refinement (the eager network returns early there)."""
     _, onnx_m = matchers
+    own = onnx_m.model.config.match_threshold
     onnx_m.model.with_threshold(0.999)
     try:
         out = _network_outputs(onnx_m.model, *sample)
         assert len(onnx_m.match(*sample)) == 0
     finally:
-        onnx_m.model.with_threshold(0.01)
+        onnx_m.model.with_threshold(own)
     assert out["keypoints0"].shape == (0, 2) and out["confidence"].shape == (0,)
 
 

@@ -414,16 +414,17 @@ def test_reconstruct_has_its_own_confidence_floor():
     assert parser.parse_args(["match", "a.png", "b.png", "-o", "m.npz"]).min_confidence == 0.0
 
 
-def test_reconstruct_defaults_of_rounds_3_to_5():
-    """docs/design.md "SfM defaults", rounds 3-5: ``reconstruct`` keeps every second coarse cell, hands
-    COLMAP a 1 px error bound and refines the tracks once, except with the ONNX backend, whose graph
-    has no fine features to read (there it is off unless asked for, and asking is an error)."""
+def test_reconstruct_defaults_of_rounds_3_to_7():
+    """docs/design.md "SfM defaults", rounds 3-7: ``reconstruct`` keeps every match (round 5's stride 2
+    undone in round 7), hands COLMAP a 1 px error bound and refines the tracks once, except with the
+    ONNX backend, whose graph has no fine features to read (there it is off unless asked for, and
+    asking is an error)."""
     import argparse
 
     from affineformer import cli
     from affineformer.commands.reconstruct import KEYPOINT_STRIDE, MAX_ERROR, REFINE_TRACKS, run
 
-    assert (MAX_ERROR, REFINE_TRACKS, KEYPOINT_STRIDE) == (1.0, 1, 2)  # round 5: every second cell
+    assert (MAX_ERROR, REFINE_TRACKS, KEYPOINT_STRIDE) == (1.0, 1, 1)  # round 7 undid round 5's stride 2
     args = cli.build_parser().parse_args(["reconstruct", "a", "b"])
     assert args.max_error == MAX_ERROR and args.refine_tracks is None  # resolved in run()
     assert args.keypoint_stride == KEYPOINT_STRIDE and not args.coarse_tracks

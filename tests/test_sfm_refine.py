@@ -47,8 +47,8 @@ def test_reconstruct_with_track_refinement(tmp_path, capsys):
     non-reference observations, bundle adjustment keeps every camera the mapping registered (5 or 6
     here), and the benchmark reads the refined model (its poses against the ground truth)."""
     seq = sfm.render_sequence("room", tmp_path / "cache", n_frames=6, size=(192, 144))
-    # every match and COLMAP's 4 px bounds (reconstruct's 0.8 floor, 1 px bound and keypoint stride 2,
-    # chosen at 640x480, leave too few on frames this small to register 5: 3 of 6 at 1 px)
+    # every match and COLMAP's 4 px bounds (reconstruct's 0.8 floor and 1 px bound, chosen at 640x480,
+    # leave too few on frames this small to register 5: 3 of 6 at 1 px); every cell, whatever the default
     options = ["--refine-tracks", "1", "--min-confidence", "0", "--max-error", "4", "--keypoint-stride", "1"]
     poses, stats = sfm.run_affineformer(seq, tmp_path / "work", "sequential:2", options)
     out = capsys.readouterr().out

@@ -27,9 +27,10 @@ MIN_CONFIDENCE = 0.8
 #: COLMAP's SIFT-tuned 4 (docs/design.md "SfM defaults", rounds 3 and 4: pooled AUC@5 on the validation
 #: sequences 68.5 at 4 px, 95.1 at 1.5 px, 97.9 at 1 px with one round of track refinement).
 MAX_ERROR = 1.0
-#: keep every N-th coarse cell of each first image (``sfm.merge.stride_subsample``): 2 (docs/design.md
-#: "SfM defaults", round 5: pooled AUC@5 64.9 -> 64.8 in 39 % less time on the validation sequences).
-KEYPOINT_STRIDE = 2
+#: keep every N-th coarse cell of each first image (``sfm.merge.stride_subsample``): 1, all (docs/design.md
+#: "SfM defaults": round 5 adopted 2 for speed on a room and a street; round 7, with plazas and more
+#: streets, undid it: pooled AUC@5 63.2 -> 85.4 at 1).
+KEYPOINT_STRIDE = 1
 #: rounds of multi-view track refinement by default (round 4; with ``--backend torch`` only).
 REFINE_TRACKS = 1
 
