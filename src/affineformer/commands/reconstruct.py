@@ -246,11 +246,11 @@ def coarse_lattices(args: argparse.Namespace, images, names) -> tuple[dict, floa
     farthest a keypoint moves to its cell centre), or ``--max-error`` if that is larger."""
     import numpy as np
 
-    from ..inference.matcher import DEFAULT_MAX_SIZE
+    from ..inference.matcher import network_max_size
     from ..io import network_size, read_image_file
     from ..sfm.merge import coarse_lattice
 
-    max_size = None if args.max_size == 0 else (args.max_size or DEFAULT_MAX_SIZE)
+    max_size = network_max_size(args.max_size)
     lattices, bound = {}, float(args.max_error)
     for name in names:
         h, w = read_image_file(images / name).shape[:2]

@@ -47,6 +47,12 @@ RANSAC_CONFIDENCE, RANSAC_MAX_ITERS = 0.9999, 10000
 INIT_SEED = 0
 
 
+def network_max_size(max_size: int | None) -> int | None:
+    """The longest side the network sees for a ``Matcher``'s ``max_size``: 0 -> None (no resizing),
+    None -> :data:`DEFAULT_MAX_SIZE`."""
+    return None if max_size == 0 else (max_size or DEFAULT_MAX_SIZE)
+
+
 @dataclass
 class MatchResult:
     """Matches of one image pair.
@@ -286,9 +292,7 @@ class Matcher:
 
     def load(self, image: Any, name: str | None = None) -> LoadedImage:
         """Load and resize one image as :meth:`match` does."""
-        if self.max_size == 0:
-            return load_image(image, None, name)
-        loaded = load_image(image, self.max_size or DEFAULT_MAX_SIZE, name)
+        loaded = load_image(image, network_max_size(self.max_size), name)
         if self.max_size is None and loaded.scale != (1.0, 1.0) and not self._resize_noticed:
             self._resize_noticed = True  # once per Matcher, not once per image
             w, h = loaded.original_size

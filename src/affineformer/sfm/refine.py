@@ -91,6 +91,18 @@ def fine_map(model, image: np.ndarray, device, precision: str):
     return f
 
 
+def project(rec, iid: int, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World points ``xyz`` ``(K, 3)`` in registered image ``iid`` of ``rec``: COLMAP pixels ``(K, 2)``
+    (cheirality not checked) and depths ``(K,)``, in one batched projection."""
+    im = rec.images[iid]
+    T = np.asarray(im.cam_from_world().matrix(), np.float64)  # (3, 4)
+    local = np.asarray(xyz, np.float64).reshape(-1, 3) @ T[:, :3].T + T[:, 3]
+    if len(local) == 0:
+        return np.zeros((0, 2)), np.zeros(0)
+    cam = rec.cameras[im.camera_id]
+    return np.asarray(cam.img_from_cam(local, check_cheirality=False), np.float64), local[:, 2]
+
+
 def track_table(rec) -> dict[int, list[tuple[int, int]]]:
     """3D point id -> its observations ``(image_id, point2D_idx)``, the reference (smallest reprojection
     error) first, for the points of ``rec`` (pycolmap Reconstruction) with at least two observations.
@@ -106,10 +118,7 @@ def track_table(rec) -> dict[int, list[tuple[int, int]]]:
         points2D = im.points2D
         obs = [points2D[i] for i in idxs]
         xy = np.array([o.xy for o in obs], np.float64)
-        xyz = np.array([rec.points3D[o.point3D_id].xyz for o in obs], np.float64)
-        T = np.asarray(im.cam_from_world().matrix(), np.float64)  # (3, 4)
-        cam = xyz @ T[:, :3].T + T[:, 3]
-        proj = np.asarray(rec.cameras[im.camera_id].img_from_cam(cam, check_cheirality=False), np.float64)
+        proj, _ = project(rec, iid, np.array([rec.points3D[o.point3D_id].xyz for o in obs], np.float64))
         errors.update(zip(((iid, i) for i in idxs), np.linalg.norm(proj - xy, axis=1).tolist(), strict=True))
     tracks = {}
     for pid in sorted(rec.points3D):
@@ -260,14 +269,8 @@ def extend_tracks(rec, refined, max_error: float, min_shared: int = MIN_COVISIBL
     for (ref_iid, iid), items in groups.items():
         im = rec.images[iid]
         cam = rec.cameras[im.camera_id]
-        xyz = np.array([rec.points3D[pid].xyz for pid, _ in items], np.float64)
-        T = np.asarray(im.cam_from_world().matrix(), np.float64)
-        local = xyz @ T[:, :3].T + T[:, 3]
-        front = local[:, 2] > 1e-6
-        proj = np.full((len(items), 2), np.nan)
-        if front.any():
-            proj[front] = np.asarray(cam.img_from_cam(local[front], check_cheirality=False), np.float64)
-        inside = front & np.isfinite(proj).all(1)
+        proj, depth = project(rec, iid, np.array([rec.points3D[pid].xyz for pid, _ in items], np.float64))
+        inside = (depth > 1e-6) & np.isfinite(proj).all(1)
         inside &= (proj[:, 0] >= 0) & (proj[:, 0] <= cam.width)
         inside &= (proj[:, 1] >= 0) & (proj[:, 1] <= cam.height)
         if not inside.any():
