@@ -63,11 +63,16 @@ ROUNDS: dict[int, dict[str, tuple[list[str], str]]] = {
         "extend-tracks": (["--extend-tracks"], "accuracy"),
         "keypoint-stride-1": (["--keypoint-stride", "1"], "accuracy"),
     },
+    8: {
+        "global-ba-growth-1.4": (["--global-ba-growth", "1.4"], "speed"),
+        "global-ba-growth-2": (["--global-ba-growth", "2"], "speed"),
+    },
 }
 #: reconstruct options that act after matching: a run differing from another only in these can
 #: reuse its match cache.
 AFTER_MATCHING = {"--refine-tracks", "--min-confidence", "--quantum", "--min-matches", "--colmap-threads",
-                  "--max-error", "--keypoint-stride", "--coarse-tracks", "--extend-tracks"}
+                  "--max-error", "--keypoint-stride", "--coarse-tracks", "--extend-tracks",
+                  "--global-ba-growth"}
 MIN_GAIN = 1.0        # accuracy: pooled AUC@5 at least this much higher
 SPEED_SLACK = 0.5     # speed: pooled AUC@5 at most this much lower
 MIN_SAVING = 0.10     # speed: end-to-end time at least this share lower

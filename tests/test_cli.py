@@ -154,6 +154,9 @@ def test_reconstruct_bad_input(tmp_path, capsys):
     assert_one_line_error(capsys, "--shard")
     assert main(["reconstruct", str(tmp_path / "imgs"), str(tmp_path / "out"), "--max-error", "0"]) == 2
     assert_one_line_error(capsys, "--max-error")
+    argv = ["reconstruct", str(tmp_path / "imgs"), str(tmp_path / "out"), "--global-ba-growth", "1"]
+    assert main(argv) == 2
+    assert_one_line_error(capsys, "--global-ba-growth")
     assert main(["reconstruct", str(tmp_path / "imgs"), str(tmp_path / "out"), "--merge", *FAST]) == 2
     assert_one_line_error(capsys, "not matched yet")
 

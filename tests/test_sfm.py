@@ -348,9 +348,15 @@ def test_mapping_recovers_box_cameras(tmp_path):
     est = np.array([rec.find_image_with_name(n).projection_center() for n in names])
     true = np.array([-R.T @ t for R, t in cams])
     assert _umeyama_residual(est, true) < 0.02
-    # run_mapping on the same database again gives the same model size (seeded mapper).
+    # run_mapping on the same database again gives the same model size (seeded mapper), also with
+    # fewer global bundle adjustments, and the same cameras
     again = run_mapping(out / "database.db", images, tmp_path / "again")
     assert again.num_registered == 4
+    sparse = run_mapping(out / "database.db", images, tmp_path / "sparse-ba", global_ba_growth=2.0)
+    assert sparse.num_registered == 4
+    rec = pycolmap.Reconstruction(str(sparse.path))
+    est = np.array([rec.find_image_with_name(n).projection_center() for n in names])
+    assert _umeyama_residual(est, true) < 0.02
 
 
 def test_match_cache_key_follows_the_weights_file(tmp_path):
@@ -503,3 +509,7 @@ def test_mapping_options_default_to_colmaps_bounds():
     assert tight.mapper.filter_max_reproj_error == tight.mapper.init_max_error == 1.5
     assert tight.triangulation.merge_max_reproj_error == tight.triangulation.complete_max_reproj_error == 1.5
     assert tight.mapper.abs_pose_max_error == 4.5
+    assert ours.ba_global_frames_ratio == colmap.ba_global_frames_ratio  # COLMAP's 1.1
+    assert ours.ba_global_points_ratio == colmap.ba_global_points_ratio
+    fewer = mapping_options(1.0, global_ba_growth=2.0)
+    assert fewer.ba_global_frames_ratio == fewer.ba_global_points_ratio == 2.0

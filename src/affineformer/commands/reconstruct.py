@@ -31,6 +31,10 @@ MAX_ERROR = 1.0
 #: "SfM defaults": round 5 adopted 2 for speed on a room and a street; round 7, with plazas and more
 #: streets, undid it: pooled AUC@5 63.2 -> 85.4 at 1).
 KEYPOINT_STRIDE = 1
+#: the incremental mapper's growth factor between global bundle adjustments
+#: (``sfm.database.mapping_options``): COLMAP's 1.1 until a round of docs/design.md "SfM defaults"
+#: decides otherwise.
+GLOBAL_BA_GROWTH = 1.1
 #: rounds of multi-view track refinement by default (round 4; with ``--backend torch`` only).
 REFINE_TRACKS = 1
 
@@ -95,6 +99,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="threads of COLMAP's geometric verification and mapping (default -1: all)",
     )
     p.add_argument(
+        "--global-ba-growth", type=float, default=GLOBAL_BA_GROWTH, metavar="F",
+        help="the mapper bundle-adjusts the whole model whenever it has grown by this factor in images or 3D "
+        f"points (COLMAP's ba_global_frames_ratio / ba_global_points_ratio; default {GLOBAL_BA_GROWTH:g}); "
+        "larger is faster",
+    )
+    p.add_argument(
         "--refine-tracks", type=int, default=None, metavar="ROUNDS",
         help="multi-view keypoint refinement of the model's tracks with the network's refiner, then bundle "
         f"adjustment, this many rounds (default {REFINE_TRACKS}, chosen on validation sequences, "
@@ -150,6 +160,8 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--keypoint-stride must be at least 1, got {args.keypoint_stride}")
     if args.min_matches < 1:
         raise UserError(f"--min-matches must be at least 1, got {args.min_matches}")
+    if not args.global_ba_growth > 1.0:
+        raise UserError(f"--global-ba-growth must be above 1, got {args.global_ba_growth}")
     images, output = Path(args.images), Path(args.output)
     names = list_images(images)
     pairs = make_pairs(names, args.pairs)
@@ -202,6 +214,7 @@ def run(args: argparse.Namespace) -> int:
             keypoint_stride=args.keypoint_stride,
             lattices=lattices,
             coarse_tracks=args.coarse_tracks,
+            global_ba_growth=args.global_ba_growth,
         )
     if args.export_hloc is not None:
         from ..sfm.hloc_io import write_hloc

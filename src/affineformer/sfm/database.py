@@ -22,6 +22,9 @@ from .merge import MergedMatches
 COLMAP_OFFSET = 0.5
 
 CAMERA_MODES = ("auto", "single", "per_image", "per_folder")
+#: COLMAP's growth factor between two global bundle adjustments of the incremental mapper (frames and
+#: points): :func:`mapping_options` keeps COLMAP's own unless told otherwise.
+GLOBAL_BA_GROWTH = 1.1
 
 
 def import_pycolmap() -> Any:
@@ -127,11 +130,14 @@ def verify_matches(
         db.close()
 
 
-def mapping_options(max_error: float = 4.0):
+def mapping_options(max_error: float = 4.0, global_ba_growth: float = GLOBAL_BA_GROWTH):
     """pycolmap's incremental-pipeline options, seeded, with one pixel error bound ``max_error`` for
     what COLMAP gives 4 px by default (its SIFT-tuned value): the two-view initialisation, the
     triangulation's merging and completion of tracks and the mapper's outlier filter; absolute pose
-    registration gets 3x, as COLMAP's defaults have it (12 px against 4)."""
+    registration gets 3x, as COLMAP's defaults have it (12 px against 4). ``global_ba_growth``: the
+    mapper runs a global bundle adjustment whenever the model has grown by this factor in registered
+    frames or in 3D points since the last one (COLMAP's ``ba_global_frames_ratio`` and
+    ``ba_global_points_ratio``, both 1.1 by default); a larger factor runs fewer of them."""
     pycolmap = import_pycolmap()
     options = pycolmap.IncrementalPipelineOptions()
     options.random_seed = 0
@@ -143,6 +149,7 @@ def mapping_options(max_error: float = 4.0):
     options.mapper.abs_pose_max_error = 3.0 * e
     options.triangulation.merge_max_reproj_error = e
     options.triangulation.complete_max_reproj_error = e
+    options.ba_global_frames_ratio = options.ba_global_points_ratio = float(global_ba_growth)
     return options
 
 
@@ -153,11 +160,13 @@ def run_mapping(
     min_model_size: int | None = None,
     num_threads: int = -1,
     max_error: float = 4.0,
+    global_ba_growth: float = GLOBAL_BA_GROWTH,
 ) -> ReconstructionSummary:
     """Incremental mapping; models are written to ``output_dir/0``, ``1``, ... (largest first).
 
     ``min_model_size`` defaults to ``min(10, number of images)`` so that small scenes still count.
-    ``num_threads``: COLMAP's threads (-1: all). ``max_error``: see :func:`mapping_options`.
+    ``num_threads``: COLMAP's threads (-1: all). ``max_error``, ``global_ba_growth``: see
+    :func:`mapping_options`.
     """
     pycolmap = import_pycolmap()
     database_path, output_dir = Path(database_path), Path(output_dir)
@@ -166,7 +175,7 @@ def run_mapping(
         num_images = int(db.num_images())
     finally:
         db.close()
-    options = mapping_options(max_error)
+    options = mapping_options(max_error, global_ba_growth)
     options.min_model_size = int(min_model_size or max(2, min(10, num_images)))
     options.num_threads = int(num_threads)
 

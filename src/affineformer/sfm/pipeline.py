@@ -133,6 +133,7 @@ def reconstruct_from_cache(
     keypoint_stride: int = 1,
     lattices: dict | None = None,
     coarse_tracks: bool = False,
+    global_ba_growth: float | None = None,
 ) -> tuple[MergedMatches, int, ReconstructionSummary]:
     """Merge the cached pairs with at least ``min_matches`` matches of confidence ``min_confidence``
     or more, write and verify the database, map.
@@ -143,7 +144,8 @@ def reconstruct_from_cache(
     ``coarse_tracks``: every keypoint is moved to its cell centre first
     (:func:`~affineformer.sfm.merge.snap_pairs`, the coarse tracks of Detector-Free SfM).
     ``num_threads``: threads of COLMAP's verification and mapping (-1: all). ``max_error``: COLMAP's
-    pixel error bound in both (:func:`~affineformer.sfm.database.mapping_options`). ``timings``: if given,
+    pixel error bound in both (:func:`~affineformer.sfm.database.mapping_options`). ``global_ba_growth``:
+    the mapper's growth factor between global bundle adjustments (None: COLMAP's). ``timings``: if given,
     receives the seconds of each stage (``merge``, ``database``, ``verification``, ``mapping``).
 
     Returns:
@@ -177,8 +179,9 @@ def reconstruct_from_cache(
     clock.lap("database")
     verified = verify_matches(database, max_error=max_error, min_inliers=min_matches, num_threads=num_threads)
     clock.lap("verification")
+    growth = {} if global_ba_growth is None else {"global_ba_growth": global_ba_growth}
     summary = run_mapping(
-        database, image_dir, output_dir / "sparse", num_threads=num_threads, max_error=max_error
+        database, image_dir, output_dir / "sparse", num_threads=num_threads, max_error=max_error, **growth
     )
     clock.lap("mapping")
     return merged, verified, summary
