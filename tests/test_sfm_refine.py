@@ -115,13 +115,15 @@ def test_reconstruct_with_coarse_tracks(tmp_path, capsys):
     assert np.median(errors) < 3.0
 
 
-def test_track_extension_adds_true_observations(tmp_path, capsys):
+def test_track_extension_adds_true_observations(tmp_path, capsys, monkeypatch):
     """``extend_tracks`` on a refined model of 8 small rendered frames matched ``sequential:2``: it adds
     observations in views the tracks never matched, the tracks get longer, and the added observations
     lie where the rendered scene puts the reference observation's point as closely as the matched
-    ones do (median 0.46 px for both at this size; visibility checked by casting back)."""
+    ones do (median 0.46 px for both at this size; visibility checked by casting back). With room
+    for only two fine maps at a time (maps recomputed) the model comes out the same."""
     import pycolmap
 
+    from affineformer.sfm import refine
     from affineformer.sfm.refine import refine_reconstruction, track_table
 
     size = (192, 144)
@@ -134,6 +136,13 @@ def test_track_extension_adds_true_observations(tmp_path, capsys):
     length = rec.compute_mean_track_length()
     stats = refine_reconstruction(rec, Matcher("light", device="cpu"), seq.frames, max_error=1.0, extend=True)
     assert stats.added > 100 and rec.compute_mean_track_length() > length + 0.3
+    monkeypatch.setattr(refine, "MAX_MAPS", 2)
+    few = pycolmap.Reconstruction(str(tmp_path / "work" / "sparse" / "0"))
+    again = refine_reconstruction(few, Matcher("light", device="cpu"), seq.frames, max_error=1.0, extend=True)
+    assert again.added == stats.added and few.num_points3D() == rec.num_points3D()
+    for iid in rec.reg_image_ids():
+        xy = np.array([p.xy for p in rec.images[iid].points2D])
+        assert np.allclose(np.array([p.xy for p in few.images[iid].points2D]), xy, atol=1e-6)
 
     scene, _, K, T = sfm.sequence_setup("room", sfm.SFM_SEED, 8, size)
     frame = {rec.images[iid].name: k for iid in rec.reg_image_ids() for k, n in enumerate(seq.names)

@@ -21,7 +21,7 @@ common anchor is what makes the track consistent); an observation the refiner mo
 
 from __future__ import annotations
 
-from collections import defaultdict
+from collections import OrderedDict, defaultdict
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,6 +33,9 @@ MAX_SHIFT_PX = 4.0
 #: Triangulation angle (degrees) below which the filter after refinement drops a 3D point: COLMAP's
 #: mapper filter's own value.
 FILTER_MIN_TRI_ANGLE = 1.5
+#: Fine maps kept at a time by :func:`refine_reconstruction` (fp32, 20 MB each for a 640x480 image and
+#: the light model); the pairs are visited in image order, so larger models recompute few maps.
+MAX_MAPS = 64
 #: Images sharing at least this many 3D points count as covisible for :func:`extend_tracks`.
 MIN_COVISIBLE = 50
 
@@ -156,11 +159,17 @@ def refine_reconstruction(
     model = matcher.model
     names = {iid: rec.images[iid].name for iid in rec.reg_image_ids()}
     loaded = {iid: matcher.load(Path(image_dir) / name, name) for iid, name in names.items()}
-    maps: dict[int, object] = {}
+    maps: OrderedDict[int, object] = OrderedDict()  # the MAX_MAPS most recently used fine maps
 
     def fmap(iid: int):
-        if iid not in maps:
-            maps[iid] = fine_map(model, loaded[iid].image, matcher.device, matcher.precision)
+        if iid in maps:
+            maps.move_to_end(iid)
+        else:
+            if len(maps) >= MAX_MAPS:
+                maps.popitem(last=False)
+            # fp32: the window reads sample in fp32 (model.sampling) and would otherwise convert the
+            # whole map on every read (a third of the extension's time); the values are the network's
+            maps[iid] = fine_map(model, loaded[iid].image, matcher.device, matcher.precision).float()
         return maps[iid]
 
     def to_net(iid: int, xy: np.ndarray) -> np.ndarray:
@@ -198,7 +207,7 @@ def refine_reconstruction(
             ref_iid, ref_idx = t[0]
             for iid, idx in t[1:]:
                 groups[(ref_iid, iid)].append((ref_idx, iid, idx))
-        for (ref_iid, iid), items in groups.items():
+        for (ref_iid, iid), items in sorted(groups.items()):  # by image pair: few maps in use at a time
             ref_points, tgt_points = rec.images[ref_iid].points2D, rec.images[iid].points2D
             ref_xy = np.array([ref_points[r].xy for r, _, _ in items])
             tgt_xy = np.array([tgt_points[i].xy for _, _, i in items])
@@ -266,7 +275,8 @@ def extend_tracks(rec, refined, max_error: float, min_shared: int = MIN_COVISIBL
             if iid not in seen:
                 groups[(ref_iid, iid)].append((pid, ref_idx))
     added = 0
-    for (ref_iid, iid), items in groups.items():
+    for (ref_iid, iid), items in sorted(groups.items()):  # by image pair, as refine_reconstruction
+
         im = rec.images[iid]
         cam = rec.cameras[im.camera_id]
         proj, depth = project(rec, iid, np.array([rec.points3D[pid].xyz for pid, _ in items], np.float64))
