@@ -143,6 +143,14 @@ def test_track_extension_adds_true_observations(tmp_path, capsys, monkeypatch):
     for iid in rec.reg_image_ids():
         xy = np.array([p.xy for p in rec.images[iid].points2D])
         assert np.allclose(np.array([p.xy for p in few.images[iid].points2D]), xy, atol=1e-6)
+    # one view per track at most, the farthest: fewer added, no track gains two
+    one = pycolmap.Reconstruction(str(tmp_path / "work" / "sparse" / "0"))
+    before = {pid: len(p.track.elements) for pid, p in one.points3D.items()}
+    stats1 = refine_reconstruction(one, Matcher("light", device="cpu"), seq.frames, max_error=1.0,
+                                   extend=True, extend_views=1)
+    assert 0 < stats1.added < stats.added
+    grown = [len(p.track.elements) - before[pid] for pid, p in one.points3D.items() if pid in before]
+    assert max(grown) <= 1
 
     scene, _, K, T = sfm.sequence_setup("room", sfm.SFM_SEED, 8, size)
     frame = {rec.images[iid].name: k for iid in rec.reg_image_ids() for k, n in enumerate(seq.names)

@@ -123,6 +123,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "(affineformer.sfm.refine.extend_tracks; needs --refine-tracks)",
     )
     p.add_argument(
+        "--extend-views", type=int, default=0, metavar="N",
+        help="with --extend-tracks: try at most N views per track, those farthest from its reference view "
+        "(default 0: every covisible view)",
+    )
+    p.add_argument(
         "--export-hloc", metavar="DIR", default=None,
         help="also write the merged keypoints and matches as hloc's features.h5 / matches.h5 into DIR",
     )
@@ -148,6 +153,10 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--refine-tracks must be at least 0, got {args.refine_tracks}")
     if args.refine_tracks > 0 and args.backend != "torch":
         raise UserError("--refine-tracks reads the network's fine features: use --backend torch")
+    if args.extend_views < 0:
+        raise UserError(f"--extend-views must be at least 0, got {args.extend_views}")
+    if args.extend_views and not args.extend_tracks:
+        raise UserError("--extend-views limits --extend-tracks: give both")
     if args.extend_tracks and args.refine_tracks < 1:
         raise UserError("--extend-tracks needs the track refinement (--refine-tracks 1 or more)")
     if args.coarse_tracks and args.refine_tracks < 1:
@@ -293,6 +302,7 @@ def refine_model(args: argparse.Namespace, images, model_path, match_fn=None, ma
         rec, matcher, images, rounds=args.refine_tracks,
         max_shift=max(MAX_SHIFT_PX, map_error + args.max_error) if loose else MAX_SHIFT_PX,
         max_error=args.max_error if loose or args.extend_tracks else None, extend=args.extend_tracks,
+        extend_views=args.extend_views or None,
     )
     tmp = unique_temp_path(model_path)
     tmp.mkdir()

@@ -135,7 +135,7 @@ def track_table(rec) -> dict[int, list[tuple[int, int]]]:
 
 def refine_reconstruction(
     rec, matcher, image_dir, rounds: int = 1, max_shift: float = MAX_SHIFT_PX, max_error: float | None = None,
-    extend: bool = False,
+    extend: bool = False, extend_views: int | None = None,
 ) -> RefinementStats:
     """Refine the observations of ``rec`` (pycolmap Reconstruction, modified in place) with the
     ``matcher``'s network (:class:`affineformer.Matcher`: its loading, resizing and precision), then
@@ -145,7 +145,7 @@ def refine_reconstruction(
     off by more than this (pixels) lose it, as the mapper's filter does, and the adjustment runs again
     (the coarse reconstruction was mapped with a looser bound than the refined one should keep).
     ``extend``: after each round, :func:`extend_tracks` (needs ``max_error``), then bundle adjustment,
-    the filter and bundle adjustment again."""
+    the filter and bundle adjustment again; ``extend_views``: its ``max_views``."""
     from pathlib import Path
 
     import pycolmap
@@ -222,7 +222,7 @@ def refine_reconstruction(
             shifts += shift[ok].tolist()
         adjust()
         if extend:
-            added = extend_tracks(rec, refined, float(max_error))
+            added = extend_tracks(rec, refined, float(max_error), max_views=extend_views)
             adjust()
     return RefinementStats(
         n_tracks, n_obs, moved, float(np.median(shifts)) if shifts else 0.0, before,
@@ -249,7 +249,9 @@ def covisible_images(rec, min_shared: int = MIN_COVISIBLE) -> dict[int, set[int]
     return {a: {ids[j] for j in np.flatnonzero(shared[i] >= min_shared) if j != i} for i, a in enumerate(ids)}
 
 
-def extend_tracks(rec, refined, max_error: float, min_shared: int = MIN_COVISIBLE) -> int:
+def extend_tracks(
+    rec, refined, max_error: float, min_shared: int = MIN_COVISIBLE, max_views: int | None = None
+) -> int:
     """Add observations to the tracks of ``rec`` in the views that see their point but never matched it.
 
     A semi-dense track spans only the pairs of the image whose coarse grid it started on (with
@@ -262,18 +264,24 @@ def extend_tracks(rec, refined, max_error: float, min_shared: int = MIN_COVISIBL
     ``complete_max_reproj_error``, with the refiner in place of a stored match) and where refining the
     found content back into the reference view lands within ``max_error`` of the reference point (a
     cycle check against occluded or ambiguous views, where a refiner that does not see its content
-    may stay near its start). Returns how many observations were added.
+    may stay near its start). ``max_views``: at most this many candidate views per track, those whose
+    camera centres lie farthest from the reference view's (the widest triangulation angles; the
+    refiner's cost grows with the candidates); None: every covisible view. Returns how many
+    observations were added.
     """
     import pycolmap
 
     neighbours = covisible_images(rec, min_shared)
+    centre = {iid: np.asarray(rec.images[iid].projection_center(), np.float64) for iid in neighbours}
+    farthest_first = {ref: sorted(views, key=lambda j: (-float(np.linalg.norm(centre[j] - centre[ref])), j))
+                      for ref, views in neighbours.items()}
+    limit = len(neighbours) if max_views is None else int(max_views)
     # (reference image, target image) -> [(point id, reference point2D index)]
     groups: dict[tuple[int, int], list[tuple[int, int]]] = defaultdict(list)
     for pid, t in track_table(rec).items():
         (ref_iid, ref_idx), seen = t[0], {iid for iid, _ in t}
-        for iid in neighbours.get(ref_iid, ()):
-            if iid not in seen:
-                groups[(ref_iid, iid)].append((pid, ref_idx))
+        for iid in [v for v in farthest_first.get(ref_iid, ()) if v not in seen][:limit]:
+            groups[(ref_iid, iid)].append((pid, ref_idx))
     added = 0
     for (ref_iid, iid), items in sorted(groups.items()):  # by image pair, as refine_reconstruction
 
