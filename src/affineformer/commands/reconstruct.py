@@ -32,9 +32,9 @@ MAX_ERROR = 1.0
 #: streets, undid it: pooled AUC@5 63.2 -> 85.4 at 1).
 KEYPOINT_STRIDE = 1
 #: the incremental mapper's growth factor between global bundle adjustments
-#: (``sfm.database.mapping_options``): COLMAP's 1.1 until a round of docs/design.md "SfM defaults"
-#: decides otherwise.
-GLOBAL_BA_GROWTH = 1.1
+#: (``sfm.database.mapping_options``; COLMAP's is 1.1): 2 (docs/design.md "SfM defaults", round 8: the
+#: same pooled AUC@5 on the validation sequences, 85.4 -> 85.5, in 15 % less time end to end).
+GLOBAL_BA_GROWTH = 2.0
 #: rounds of multi-view track refinement by default (round 4; with ``--backend torch`` only).
 REFINE_TRACKS = 1
 
