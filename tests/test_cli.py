@@ -157,7 +157,11 @@ def test_reconstruct_bad_input(tmp_path, capsys):
     argv = ["reconstruct", str(tmp_path / "imgs"), str(tmp_path / "out"), "--global-ba-growth", "1"]
     assert main(argv) == 2
     assert_one_line_error(capsys, "--global-ba-growth")
-    assert main(["reconstruct", str(tmp_path / "imgs"), str(tmp_path / "out"), "--extend-views", "2"]) == 2
+    argv = ["reconstruct", str(tmp_path / "imgs"), str(tmp_path / "out"), "--no-extend-tracks",
+            "--extend-views", "2"]
+    assert main(argv) == 2
+    assert_one_line_error(capsys, "--extend-views")
+    assert main(["reconstruct", str(tmp_path / "imgs"), str(tmp_path / "out"), "--extend-views", "-1"]) == 2
     assert_one_line_error(capsys, "--extend-views")
     assert main(["reconstruct", str(tmp_path / "imgs"), str(tmp_path / "out"), "--merge", *FAST]) == 2
     assert_one_line_error(capsys, "not matched yet")

@@ -35,6 +35,9 @@ KEYPOINT_STRIDE = 1
 #: (``sfm.database.mapping_options``; COLMAP's is 1.1): 2 (docs/design.md "SfM defaults", round 8: the
 #: same pooled AUC@5 on the validation sequences, 85.4 -> 85.5, in 15 % less time end to end).
 GLOBAL_BA_GROWTH = 2.0
+#: extend the refined tracks into covisible views by default (``sfm.refine.extend_tracks``; docs/design.md
+#: "SfM defaults", round 7's combination: pooled AUC@5 85.4 -> 87.3 on the validation sequences).
+EXTEND_TRACKS = True
 #: rounds of multi-view track refinement by default (round 4; with ``--backend torch`` only).
 REFINE_TRACKS = 1
 
@@ -117,10 +120,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "and keep what fits --max-error (Detector-Free SfM's coarse-to-fine scheme; needs --refine-tracks)",
     )
     p.add_argument(
-        "--extend-tracks", action="store_true",
+        "--extend-tracks", action=argparse.BooleanOptionalAction, default=None,
         help="after each refinement round, add observations in covisible views a track never matched, "
         "where the refiner finds the reference's content within --max-error of the projection and back "
-        "(affineformer.sfm.refine.extend_tracks; needs --refine-tracks)",
+        "(affineformer.sfm.refine.extend_tracks; needs --refine-tracks; default: on when the tracks are "
+        "refined, docs/design.md 'SfM defaults' round 7)",
     )
     p.add_argument(
         "--extend-views", type=int, default=0, metavar="N",
@@ -153,6 +157,8 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--refine-tracks must be at least 0, got {args.refine_tracks}")
     if args.refine_tracks > 0 and args.backend != "torch":
         raise UserError("--refine-tracks reads the network's fine features: use --backend torch")
+    if args.extend_tracks is None:  # the default follows the refinement it needs
+        args.extend_tracks = EXTEND_TRACKS and args.refine_tracks > 0
     if args.extend_views < 0:
         raise UserError(f"--extend-views must be at least 0, got {args.extend_views}")
     if args.extend_views and not args.extend_tracks:
