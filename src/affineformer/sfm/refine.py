@@ -284,7 +284,6 @@ def extend_tracks(
             groups[(ref_iid, iid)].append((pid, ref_idx))
     added = 0
     for (ref_iid, iid), items in sorted(groups.items()):  # by image pair, as refine_reconstruction
-
         im = rec.images[iid]
         cam = rec.cameras[im.camera_id]
         proj, depth = project(rec, iid, np.array([rec.points3D[pid].xyz for pid, _ in items], np.float64))
