@@ -440,9 +440,18 @@ def test_reconstruct_defaults_of_rounds_3_to_7():
     with pytest.raises(UserError, match="not found"):  # gets past the refinement check
         run(ns)
     assert ns.refine_tracks == 0
+    assert ns.extend_tracks is False  # the extension follows the refinement it needs
     ns = argparse.Namespace(**{**vars(args), "refine_tracks": 1, "backend": "onnxruntime"})
     with pytest.raises(UserError, match="--refine-tracks"):
         run(ns)
+    # rounds 7 and 8: the track extension is on with the refinement, the mapper's growth factor is 2
+    from affineformer.commands.reconstruct import EXTEND_TRACKS, GLOBAL_BA_GROWTH
+
+    assert (EXTEND_TRACKS, GLOBAL_BA_GROWTH) == (True, 2.0) and args.global_ba_growth == GLOBAL_BA_GROWTH
+    ns = argparse.Namespace(**{**vars(args), "images": "/nonexistent"})
+    with pytest.raises(UserError, match="not found"):
+        run(ns)
+    assert ns.refine_tracks == REFINE_TRACKS and ns.extend_tracks is True
 
 
 def _max_observation_error(model_dir) -> float:

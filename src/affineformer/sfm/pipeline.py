@@ -151,7 +151,7 @@ def reconstruct_from_cache(
     Returns:
         (MergedMatches, number of verified pairs, ReconstructionSummary).
     """
-    from .database import run_mapping, verify_matches, write_database  # imports pycolmap
+    from .database import GLOBAL_BA_GROWTH, run_mapping, verify_matches, write_database  # imports pycolmap
 
     output_dir = Path(output_dir)
     clock = StageClock(timings)
@@ -179,9 +179,9 @@ def reconstruct_from_cache(
     clock.lap("database")
     verified = verify_matches(database, max_error=max_error, min_inliers=min_matches, num_threads=num_threads)
     clock.lap("verification")
-    growth = {} if global_ba_growth is None else {"global_ba_growth": global_ba_growth}
     summary = run_mapping(
-        database, image_dir, output_dir / "sparse", num_threads=num_threads, max_error=max_error, **growth
+        database, image_dir, output_dir / "sparse", num_threads=num_threads, max_error=max_error,
+        global_ba_growth=GLOBAL_BA_GROWTH if global_ba_growth is None else global_ba_growth,
     )
     clock.lap("mapping")
     return merged, verified, summary
