@@ -24,7 +24,7 @@ COLMAP_OFFSET = 0.5
 CAMERA_MODES = ("auto", "single", "per_image", "per_folder")
 #: COLMAP's growth factor between two global bundle adjustments of the incremental mapper (frames and
 #: points): :func:`mapping_options` keeps COLMAP's own unless told otherwise.
-GLOBAL_BA_GROWTH = 1.1
+COLMAP_GLOBAL_BA_GROWTH = 1.1
 
 
 def import_pycolmap() -> Any:
@@ -130,7 +130,7 @@ def verify_matches(
         db.close()
 
 
-def mapping_options(max_error: float = 4.0, global_ba_growth: float = GLOBAL_BA_GROWTH):
+def mapping_options(max_error: float = 4.0, global_ba_growth: float = COLMAP_GLOBAL_BA_GROWTH):
     """pycolmap's incremental-pipeline options, seeded, with one pixel error bound ``max_error`` for
     what COLMAP gives 4 px by default (its SIFT-tuned value): the two-view initialisation, the
     triangulation's merging and completion of tracks and the mapper's outlier filter; absolute pose
@@ -160,7 +160,7 @@ def run_mapping(
     min_model_size: int | None = None,
     num_threads: int = -1,
     max_error: float = 4.0,
-    global_ba_growth: float = GLOBAL_BA_GROWTH,
+    global_ba_growth: float = COLMAP_GLOBAL_BA_GROWTH,
 ) -> ReconstructionSummary:
     """Incremental mapping; models are written to ``output_dir/0``, ``1``, ... (largest first).
 

@@ -151,7 +151,12 @@ def reconstruct_from_cache(
     Returns:
         (MergedMatches, number of verified pairs, ReconstructionSummary).
     """
-    from .database import GLOBAL_BA_GROWTH, run_mapping, verify_matches, write_database  # imports pycolmap
+    from .database import (  # imports pycolmap
+        COLMAP_GLOBAL_BA_GROWTH,
+        run_mapping,
+        verify_matches,
+        write_database,
+    )
 
     output_dir = Path(output_dir)
     clock = StageClock(timings)
@@ -181,7 +186,7 @@ def reconstruct_from_cache(
     clock.lap("verification")
     summary = run_mapping(
         database, image_dir, output_dir / "sparse", num_threads=num_threads, max_error=max_error,
-        global_ba_growth=GLOBAL_BA_GROWTH if global_ba_growth is None else global_ba_growth,
+        global_ba_growth=COLMAP_GLOBAL_BA_GROWTH if global_ba_growth is None else global_ba_growth,
     )
     clock.lap("mapping")
     return merged, verified, summary
