@@ -72,7 +72,7 @@ ROUNDS: dict[int, dict[str, tuple[list[str], str]]] = {
 #: reuse its match cache.
 AFTER_MATCHING = {"--refine-tracks", "--min-confidence", "--quantum", "--min-matches", "--colmap-threads",
                   "--max-error", "--keypoint-stride", "--coarse-tracks", "--extend-tracks",
-                  "--global-ba-growth", "--extend-views"}
+                  "--global-ba-growth", "--extend-views", "--refine-passes"}
 MIN_GAIN = 1.0        # accuracy: pooled AUC@5 at least this much higher
 SPEED_SLACK = 0.5     # speed: pooled AUC@5 at most this much lower
 MIN_SAVING = 0.10     # speed: end-to-end time at least this share lower

@@ -163,6 +163,12 @@ def test_reconstruct_bad_input(tmp_path, capsys):
     assert_one_line_error(capsys, "--extend-views")
     assert main(["reconstruct", str(tmp_path / "imgs"), str(tmp_path / "out"), "--extend-views", "-1"]) == 2
     assert_one_line_error(capsys, "--extend-views")
+    assert main(["reconstruct", str(tmp_path / "imgs"), str(tmp_path / "out"), "--refine-passes", "-1"]) == 2
+    assert_one_line_error(capsys, "--refine-passes")
+    argv = ["reconstruct", str(tmp_path / "imgs"), str(tmp_path / "out"), "--refine-tracks", "0",
+            "--refine-passes", "2"]
+    assert main(argv) == 2
+    assert_one_line_error(capsys, "--refine-passes")
     assert main(["reconstruct", str(tmp_path / "imgs"), str(tmp_path / "out"), "--merge", *FAST]) == 2
     assert_one_line_error(capsys, "not matched yet")
 

@@ -194,6 +194,33 @@ def test_refinement_iterations_recentre_the_target_window(light):
         model_config("light", fine_iterations=0)
 
 
+def test_refiner_blocks_on_cpu_give_the_offsets_of_all_points_at_once(monkeypatch):
+    """At inference on a CPU the refiner runs in blocks of ``CPU_BLOCK`` points: same offsets (a refiner
+    with a non-zero head, so the offsets are not the zero-initialised head's zeros), several blocks run."""
+    import copy
+
+    from affineformer.model import refinement
+
+    torch.manual_seed(1)
+    refiner = copy.deepcopy(build_model("light", weights=None).refiner).eval()
+    torch.nn.init.normal_(refiner.head.weight, std=0.05)
+    g = torch.Generator().manual_seed(2)
+    c = refiner.proj.in_features
+    f0, f1 = torch.randn(1, c, 30, 40, generator=g), torch.randn(1, c, 30, 40, generator=g)
+    c0 = torch.rand(50, 2, generator=g) * 70 + 4
+    c1 = c0 + torch.randn(50, 2, generator=g)
+    b = torch.zeros(50, dtype=torch.long)
+    calls = []
+    refiner.net.register_forward_hook(lambda *_: calls.append(1))
+    with torch.inference_mode():
+        whole = refiner(f0, f1, b, c0, c1)
+        monkeypatch.setattr(refinement, "CPU_BLOCK", 8)
+        blocks = refiner(f0, f1, b, c0, c1)
+    assert len(calls) == 1 + 7  # all at once, then ceil(50 / 8) blocks
+    assert whole.abs().min() > 1e-4
+    torch.testing.assert_close(blocks, whole, rtol=0, atol=1e-6)
+
+
 def test_weights_carry_validated_inference_defaults(tmp_path, light):
     from affineformer.weights import read_inference_defaults, set_inference_defaults
 

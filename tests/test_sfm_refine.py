@@ -40,6 +40,13 @@ def test_refiner_moves_perturbed_keypoints_back_to_the_reference_point():
     before = np.median(np.linalg.norm(start - truth, axis=1))
     after = np.median(np.linalg.norm(moved - truth, axis=1))
     assert before > 1.0 and after < 0.3
+    # passes: the model's number is the default; one pass moves part of the way
+    n = m.model.config.fine_iterations
+    with torch.inference_mode():
+        same = refine_to_reference(m.model, f0, f1, src, start, iterations=n).numpy()
+        once = refine_to_reference(m.model, f0, f1, src, start, iterations=1).numpy()
+    assert n > 1 and np.array_equal(same, moved)
+    assert after < np.median(np.linalg.norm(once - truth, axis=1)) < before
 
 
 def test_reconstruct_with_track_refinement(tmp_path, capsys):
@@ -151,6 +158,15 @@ def test_track_extension_adds_true_observations(tmp_path, capsys, monkeypatch):
     assert 0 < stats1.added < stats.added
     grown = [len(p.track.elements) - before[pid] for pid, p in one.points3D.items() if pid in before]
     assert max(grown) <= 1
+    # one refiner pass per observation (--refine-passes 1): other positions, still observations added
+    fast = pycolmap.Reconstruction(str(tmp_path / "work" / "sparse" / "0"))
+    stats_fast = refine_reconstruction(fast, Matcher("light", device="cpu"), seq.frames, max_error=1.0,
+                                       extend=True, passes=1)
+    assert stats_fast.added > 0.5 * stats.added
+    iid = next(iter(rec.reg_image_ids()))
+    k = counts[iid]
+    assert not np.allclose(np.array([p.xy for p in fast.images[iid].points2D][:k]),
+                           np.array([p.xy for p in rec.images[iid].points2D][:k]), atol=1e-3)
 
     scene, _, K, T = sfm.sequence_setup("room", sfm.SFM_SEED, 8, size)
     frame = {rec.images[iid].name: k for iid in rec.reg_image_ids() for k, n in enumerate(seq.names)

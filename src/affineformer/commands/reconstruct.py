@@ -132,6 +132,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "(default 0: every covisible view)",
     )
     p.add_argument(
+        "--refine-passes", type=int, default=0, metavar="N",
+        help="passes of the refiner per observation in the track refinement and extension (default 0: the "
+        "weights' own number of refinement passes, as in matching); fewer is faster",
+    )
+    p.add_argument(
         "--export-hloc", metavar="DIR", default=None,
         help="also write the merged keypoints and matches as hloc's features.h5 / matches.h5 into DIR",
     )
@@ -163,6 +168,10 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--extend-views must be at least 0, got {args.extend_views}")
     if args.extend_views and not args.extend_tracks:
         raise UserError("--extend-views limits --extend-tracks: give both")
+    if args.refine_passes < 0:
+        raise UserError(f"--refine-passes must be at least 0, got {args.refine_passes}")
+    if args.refine_passes and args.refine_tracks < 1:
+        raise UserError("--refine-passes sets the track refinement's passes: give --refine-tracks 1 or more")
     if args.extend_tracks and args.refine_tracks < 1:
         raise UserError("--extend-tracks needs the track refinement (--refine-tracks 1 or more)")
     if args.coarse_tracks and args.refine_tracks < 1:
@@ -308,7 +317,7 @@ def refine_model(args: argparse.Namespace, images, model_path, match_fn=None, ma
         rec, matcher, images, rounds=args.refine_tracks,
         max_shift=max(MAX_SHIFT_PX, map_error + args.max_error) if loose else MAX_SHIFT_PX,
         max_error=args.max_error if loose or args.extend_tracks else None, extend=args.extend_tracks,
-        extend_views=args.extend_views or None,
+        extend_views=args.extend_views or None, passes=args.refine_passes or None,
     )
     tmp = unique_temp_path(model_path)
     tmp.mkdir()

@@ -15,6 +15,9 @@ from ..geometry import grid_to_pixel, pixel_to_grid
 from .sampling import sample_windows
 from .tracing import exporting
 
+#: Points per block of :meth:`FineRefiner.offset` at inference on a CPU (see there).
+CPU_BLOCK = 1024
+
 
 def cell_centers_px(ids: torch.Tensor, w_c: int, stride: int = 8) -> torch.Tensor:
     """Coarse cell indices ``(K,)`` of a grid ``w_c`` wide -> cell-centre pixels ``(K, 2)``."""
@@ -59,6 +62,14 @@ class FineRefiner(nn.Module):
         """Offset ``(K, 2)`` of the target point from ``center1`` (K, 2) pixels, given :meth:`source`."""
         if not exporting() and b_ids.numel() == 0:  # an exported graph handles K = 0 by itself
             return center1.new_zeros(0, 2)
+        blocks = len(b_ids) > CPU_BLOCK and center1.device.type == "cpu" and not torch.is_grad_enabled()
+        if blocks and not exporting():
+            # the same per-point computation in blocks: 1.45x faster on a CPU core, whose caches then hold
+            # a block's correlation volumes and conv activations (6000 points, 4 passes, one thread: 2083
+            # -> 1436 ms, identical offsets; benchmarks/refiner_blocks.py)
+            n = CPU_BLOCK
+            parts = zip(source.split(n), b_ids.split(n), center1.split(n), strict=True)
+            return torch.cat([self.offset(s, feat_f1, b, c) for s, b, c in parts])
         p1 = self.proj(sample_windows(feat_f1, b_ids, pixel_to_grid(center1, 2), self.w))
         corr = torch.einsum("kic,kjc->kij", source, p1) * source.shape[-1] ** -0.5  # (K, src w^2, tgt w^2)
         corr = corr.reshape(-1, self.w * self.w, self.w, self.w)

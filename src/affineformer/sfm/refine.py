@@ -135,7 +135,7 @@ def track_table(rec) -> dict[int, list[tuple[int, int]]]:
 
 def refine_reconstruction(
     rec, matcher, image_dir, rounds: int = 1, max_shift: float = MAX_SHIFT_PX, max_error: float | None = None,
-    extend: bool = False, extend_views: int | None = None,
+    extend: bool = False, extend_views: int | None = None, passes: int | None = None,
 ) -> RefinementStats:
     """Refine the observations of ``rec`` (pycolmap Reconstruction, modified in place) with the
     ``matcher``'s network (:class:`affineformer.Matcher`: its loading, resizing and precision), then
@@ -145,7 +145,8 @@ def refine_reconstruction(
     off by more than this (pixels) lose it, as the mapper's filter does, and the adjustment runs again
     (the coarse reconstruction was mapped with a looser bound than the refined one should keep).
     ``extend``: after each round, :func:`extend_tracks` (needs ``max_error``), then bundle adjustment,
-    the filter and bundle adjustment again; ``extend_views``: its ``max_views``."""
+    the filter and bundle adjustment again; ``extend_views``: its ``max_views``. ``passes``: refiner passes
+    per observation (None: the model's ``fine_iterations``)."""
     from pathlib import Path
 
     import pycolmap
@@ -181,7 +182,7 @@ def refine_reconstruction(
         refined COLMAP pixels ``(K, 2)`` and whether each lies inside the image."""
         with torch.inference_mode(), autocast(matcher.precision, matcher.device):
             new = refine_to_reference(model, fmap(ref_iid), fmap(iid), to_net(ref_iid, ref_xy),
-                                      to_net(iid, start_xy)).float().cpu().numpy()
+                                      to_net(iid, start_xy), passes).float().cpu().numpy()
         new = network_to_original(new, loaded[iid].scale).astype(np.float64) + COLMAP_OFFSET
         w, h = loaded[iid].original_size
         inside = np.isfinite(new).all(1) & (new[:, 0] >= 0) & (new[:, 0] <= w) & (new[:, 1] >= 0)

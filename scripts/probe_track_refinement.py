@@ -1,0 +1,83 @@
+#!/usr/bin/env python3
+"""Probe variants of the track refinement on one mapped (unrefined) model of a rendered sequence.
+
+Each variant refines a fresh copy of ``--model`` (``affineformer reconstruct --refine-tracks 0``'s
+``sparse/0``) with the shipped matcher, ``--max-error`` and the extension on, as ``reconstruct``'s
+defaults do, and is scored against the sequence's ``gt.json`` like ``affineformer eval sfm`` (pairwise
+relative-pose AUC over all image pairs). It prints one line per variant: AUC@5/10/20, median rotation
+error, observations added, seconds of the refinement. A probe informs a round's rule (docs/design.md
+"SfM defaults"); it decides nothing itself.
+
+    python scripts/probe_track_refinement.py --model runs/x/sparse/0 \\
+        --sequence ~/.cache/affineformer/sfm/street_s778_... --variant defaults \\
+        --variant views4:extend_views=4 --variant passes2:passes=2 [--output probe.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+
+def parse_variant(text: str) -> tuple[str, dict]:
+    """``NAME[:key=value,...]`` with keys ``extend_views``, ``passes`` (integers) -> (name, kwargs)."""
+    name, _, rest = text.partition(":")
+    kwargs = {}
+    for item in filter(None, rest.split(",")):
+        key, _, value = item.partition("=")
+        if key not in ("extend_views", "passes"):
+            raise SystemExit(f"error: unknown variant key {key!r} (expected extend_views or passes)")
+        kwargs[key] = int(value)
+    return name, kwargs
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--model", required=True, type=Path)
+    ap.add_argument("--sequence", required=True, type=Path, help="folder with frames/ and gt.json")
+    ap.add_argument("--variant", action="append", required=True, metavar="NAME[:key=value,...]")
+    ap.add_argument("--max-error", type=float, default=None, help="default: reconstruct's --max-error")
+    ap.add_argument("--output", type=Path, default=None)
+    args = ap.parse_args(argv)
+
+    import numpy as np
+    import pycolmap
+
+    from affineformer import Matcher
+    from affineformer.commands.reconstruct import MAX_ERROR
+    from affineformer.evaluation.sfm import pairwise_errors, reconstruction_poses, summarize
+    from affineformer.sfm.refine import refine_reconstruction
+
+    variants = [parse_variant(v) for v in args.variant]
+    gt_doc = json.loads((args.sequence / "gt.json").read_text())
+    gt = {n: np.array(T) for n, T in zip(gt_doc["names"], gt_doc["T_cw"], strict=True)}
+    matcher = Matcher()
+    max_error = MAX_ERROR if args.max_error is None else args.max_error
+    results = []
+    print(f"{args.model} ({len(gt)} frames), max error {max_error:g} px, precision {matcher.precision}")
+    for name, kwargs in variants:
+        rec = pycolmap.Reconstruction(str(args.model))
+        t = time.perf_counter()
+        stats = refine_reconstruction(rec, matcher, args.sequence / "frames", rounds=1, max_error=max_error,
+                                      extend=True, **kwargs)
+        seconds = time.perf_counter() - t
+        with tempfile.TemporaryDirectory() as tmp:
+            rec.write(tmp)
+            poses, info = reconstruction_poses(tmp)
+        row = {"variant": name, **kwargs, "seconds": seconds, "added": stats.added,
+               **summarize(pairwise_errors(gt, poses), len(poses), len(gt)), **info}
+        results.append(row)
+        print(f"{name:16s} AUC@5/10/20 {row['auc@5']:5.1f} / {row['auc@10']:5.1f} / {row['auc@20']:5.1f}  "
+              f"med. rot. {row['median_rot']:.3f} deg  added {stats.added:7d}  "
+              f"track {info['track_length']:.1f}  {seconds:6.0f} s", flush=True)
+    if args.output:
+        args.output.write_text(json.dumps(results, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
