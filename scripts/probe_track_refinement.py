@@ -16,7 +16,9 @@ error, observations added, seconds of the refinement. A probe informs a round's 
 from __future__ import annotations
 
 import argparse
+import cProfile
 import json
+import pstats
 import sys
 import tempfile
 import time
@@ -42,6 +44,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--variant", action="append", required=True, metavar="NAME[:key=value,...]")
     ap.add_argument("--max-error", type=float, default=None, help="default: reconstruct's --max-error")
     ap.add_argument("--output", type=Path, default=None)
+    ap.add_argument("--profile", action="store_true",
+                    help="print each variant's costliest functions (cProfile)")
     args = ap.parse_args(argv)
 
     import numpy as np
@@ -53,6 +57,10 @@ def main(argv: list[str] | None = None) -> int:
     from affineformer.sfm.refine import refine_reconstruction
 
     variants = [parse_variant(v) for v in args.variant]
+    if not (args.model / "images.bin").is_file() and not (args.model / "images.txt").is_file():
+        raise SystemExit(f"error: {args.model} is not a COLMAP model folder")
+    if not (args.sequence / "gt.json").is_file():
+        raise SystemExit(f"error: {args.sequence} has no gt.json (a folder of affineformer eval sfm's cache)")
     gt_doc = json.loads((args.sequence / "gt.json").read_text())
     gt = {n: np.array(T) for n, T in zip(gt_doc["names"], gt_doc["T_cw"], strict=True)}
     matcher = Matcher()
@@ -61,10 +69,16 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{args.model} ({len(gt)} frames), max error {max_error:g} px, precision {matcher.precision}")
     for name, kwargs in variants:
         rec = pycolmap.Reconstruction(str(args.model))
+        profiler = cProfile.Profile() if args.profile else None
         t = time.perf_counter()
+        if profiler:
+            profiler.enable()
         stats = refine_reconstruction(rec, matcher, args.sequence / "frames", rounds=1, max_error=max_error,
                                       extend=True, **kwargs)
         seconds = time.perf_counter() - t
+        if profiler:
+            profiler.disable()
+            pstats.Stats(profiler).sort_stats("tottime").print_stats(25)
         with tempfile.TemporaryDirectory() as tmp:
             rec.write(tmp)
             poses, info = reconstruction_poses(tmp)

@@ -249,7 +249,8 @@ def test_reconstruct_shards_resume_and_database(tmp_path, capsys):
     # one-to-one merging may drop a few more; never keeps a match below the floor
     assert all(g <= e for g, e in zip(got, expected, strict=True)) and sum(got) > 0
     # the options that act after matching map again without matching again (README "Reconstruction")
-    after = ["--global-ba-growth", "1.5", "--no-extend-tracks", "--quantum", "2", "--max-error", "2"]
+    after = ["--global-ba-growth", "1.5", "--no-extend-tracks", "--quantum", "2", "--max-error", "2",
+             "--refine-passes", "2"]
     capsys.readouterr()
     assert main([*common, *after]) in (0, 1)
     assert "matched 0 pair(s), 3 already cached" in capsys.readouterr().out
