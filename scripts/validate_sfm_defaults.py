@@ -67,6 +67,11 @@ ROUNDS: dict[int, dict[str, tuple[list[str], str]]] = {
         "global-ba-growth-1.4": (["--global-ba-growth", "1.4"], "speed"),
         "global-ba-growth-2": (["--global-ba-growth", "2"], "speed"),
     },
+    9: {  # all three set --extend-views: at most one is adopted (the highest AUC@5; ties: listed first)
+        "extend-views-2": (["--extend-views", "2"], "speed"),
+        "extend-views-4-passes-2": (["--extend-views", "4", "--refine-passes", "2"], "speed"),
+        "extend-views-4": (["--extend-views", "4"], "speed"),
+    },
 }
 #: reconstruct options that act after matching: a run differing from another only in these can
 #: reuse its match cache.
