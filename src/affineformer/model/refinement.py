@@ -62,8 +62,9 @@ class FineRefiner(nn.Module):
         """Offset ``(K, 2)`` of the target point from ``center1`` (K, 2) pixels, given :meth:`source`."""
         if not exporting() and b_ids.numel() == 0:  # an exported graph handles K = 0 by itself
             return center1.new_zeros(0, 2)
-        blocks = len(b_ids) > CPU_BLOCK and center1.device.type == "cpu" and not torch.is_grad_enabled()
-        if blocks and not exporting():
+        # (exporting first: an exported graph has no blocks, and its symbolic K must not meet a comparison)
+        if not exporting() and center1.device.type == "cpu" and not torch.is_grad_enabled() \
+                and len(b_ids) > CPU_BLOCK:
             # the same per-point computation in blocks: 1.45x faster on a CPU core, whose caches then hold
             # a block's correlation volumes and conv activations (6000 points, 4 passes, one thread: 2083
             # -> 1436 ms, identical offsets; benchmarks/refiner_blocks.py)
