@@ -51,9 +51,11 @@ def test_refiner_moves_perturbed_keypoints_back_to_the_reference_point():
 
 def test_reconstruct_with_track_refinement(tmp_path, capsys):
     """``reconstruct --refine-tracks 1`` on 6 small rendered frames: the refinement moves most
-    non-reference observations, bundle adjustment keeps every camera the mapping registered (5 or 6
-    here), and the benchmark reads the refined model (its poses against the ground truth)."""
-    seq = sfm.render_sequence("room", tmp_path / "cache", n_frames=6, size=(192, 144))
+    non-reference observations, bundle adjustment keeps every camera the mapping registered (6 here),
+    and the benchmark reads the refined model (its poses against the ground truth)."""
+    # 256x192: at 192x144 the mapping registered 5 of 6 with bf16 matches and 2 of 6 with fp32 ones
+    # (which `precision auto` gives on a CPU without AMX); here 6 of 6 with either
+    seq = sfm.render_sequence("room", tmp_path / "cache", n_frames=6, size=(256, 192))
     # every match and COLMAP's 4 px bounds (reconstruct's 0.8 floor and 1 px bound, chosen at 640x480,
     # leave too few on frames this small to register 5: 3 of 6 at 1 px); every cell, whatever the default
     options = ["--refine-tracks", "1", "--min-confidence", "0", "--max-error", "4", "--keypoint-stride", "1"]
