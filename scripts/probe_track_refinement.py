@@ -20,7 +20,6 @@ import cProfile
 import json
 import pstats
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -79,9 +78,7 @@ def main(argv: list[str] | None = None) -> int:
         if profiler:
             profiler.disable()
             pstats.Stats(profiler).sort_stats("tottime").print_stats(25)
-        with tempfile.TemporaryDirectory() as tmp:
-            rec.write(tmp)
-            poses, info = reconstruction_poses(tmp)
+        poses, info = reconstruction_poses(rec)
         row = {"variant": name, **kwargs, "seconds": seconds, "added": stats.added,
                **summarize(pairwise_errors(gt, poses), len(poses), len(gt)), **info}
         results.append(row)

@@ -100,16 +100,23 @@ def test_sift_pipeline_on_one_thread_is_repeatable(tmp_path):
     from affineformer.data.real.pseudo_gt import sift_reconstruction
 
     seq = sfm.render_sequence("room", tmp_path / "cache", n_frames=8, size=(256, 192))
-    first, second = (
-        sfm.reconstruction_poses(sift_reconstruction(
-            seq.frames, tmp_path / run, list(seq.names), matching="sequential", overlap=3,
-            quadratic_overlap=False, num_threads=1,
-        ))[0]
+    folders = [
+        sift_reconstruction(seq.frames, tmp_path / run, list(seq.names), matching="sequential", overlap=3,
+                            quadratic_overlap=False, num_threads=1)
         for run in ("a", "b")
-    )
+    ]
+    first, second = (sfm.reconstruction_poses(folder)[0] for folder in folders)
     assert len(first) >= 6 and first.keys() == second.keys()
     for name in first:
         np.testing.assert_array_equal(first[name], second[name])
+    # a model already in memory reads as its folder does (scripts/probe_track_refinement.py)
+    import pycolmap
+
+    folder = folders[0]
+    poses, stats = sfm.reconstruction_poses(pycolmap.Reconstruction(str(folder)))
+    assert (poses.keys(), stats) == (first.keys(), sfm.reconstruction_poses(folder)[1])
+    for name in first:
+        np.testing.assert_array_equal(poses[name], first[name])
 
 
 def test_eval_sfm_errors_are_one_line(tmp_path, capsys):

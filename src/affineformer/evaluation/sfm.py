@@ -224,14 +224,14 @@ def summarize(rows: list[dict], registered: int, n_images: int) -> dict:
     }
 
 
-def reconstruction_poses(path: str | Path) -> tuple[dict[str, np.ndarray], dict]:
-    """World-to-camera poses by image name of the COLMAP model at ``path``, and its statistics
-    (``points``, ``reprojection_error``, mean ``track_length``, the first camera's ``focal`` length in
-    pixels)."""
+def reconstruction_poses(model) -> tuple[dict[str, np.ndarray], dict]:
+    """World-to-camera poses by image name of ``model`` (a COLMAP model folder, or a
+    ``pycolmap.Reconstruction`` already in memory), and its statistics (``points``,
+    ``reprojection_error``, mean ``track_length``, the first camera's ``focal`` length in pixels)."""
     from ..sfm.database import import_pycolmap
 
     pycolmap = import_pycolmap()
-    rec = pycolmap.Reconstruction(str(path))
+    rec = model if isinstance(model, pycolmap.Reconstruction) else pycolmap.Reconstruction(str(model))
     poses = {
         im.name: np.vstack([im.cam_from_world().matrix(), [0.0, 0.0, 0.0, 1.0]])
         for im in rec.images.values() if im.has_pose
