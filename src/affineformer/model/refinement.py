@@ -65,9 +65,10 @@ class FineRefiner(nn.Module):
         # (exporting first: an exported graph has no blocks, and its symbolic K must not meet a comparison)
         if not exporting() and center1.device.type == "cpu" and not torch.is_grad_enabled() \
                 and len(b_ids) > CPU_BLOCK:
-            # the same per-point computation in blocks: 1.3-1.45x faster on a CPU core, whose caches then
-            # hold a block's correlation volumes and conv activations (6000 points, 4 passes, one thread:
-            # 2083 -> 1436 ms and 1874 -> 1419 ms, identical offsets; benchmarks/refiner_blocks.py)
+            # the same per-point computation in blocks: 1.3-1.5x faster on a CPU core, whose caches then
+            # hold a block's correlation volumes and conv activations (6000 points, 4 passes, one thread,
+            # three runs: 2083 -> 1436, 1874 -> 1419, 2506 -> 1710 ms, identical offsets;
+            # benchmarks/refiner_blocks.py)
             n = CPU_BLOCK
             parts = zip(source.split(n), b_ids.split(n), center1.split(n), strict=True)
             return torch.cat([self.offset(s, feat_f1, b, c) for s, b, c in parts])
