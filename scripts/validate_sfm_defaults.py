@@ -28,6 +28,8 @@ import shutil
 import sys
 from pathlib import Path
 
+PAIRS = "sequential:5"  # the rule's pairs scheme
+
 #: round -> name -> (reconstruct options, kind); "accuracy" candidates must gain AUC@5, "speed" ones
 #: must save time at (almost) the same AUC@5, "either" ones pass as one or the other (docs/design.md
 #: "SfM defaults"). Each round runs on the defaults the rounds before it adopted.
@@ -78,18 +80,25 @@ ROUNDS: dict[int, dict[str, tuple[list[str], str]]] = {
 AFTER_MATCHING = {"--refine-tracks", "--min-confidence", "--quantum", "--min-matches", "--colmap-threads",
                   "--max-error", "--keypoint-stride", "--coarse-tracks", "--extend-tracks",
                   "--global-ba-growth", "--extend-views", "--refine-passes"}
+#: reconstruct options that act after mapping (on the mapped model: the track refinement and
+#: extension): with ``--share-mapping`` a run differing from the defaults only in these refines a copy
+#: of one unrefined model of the defaults' options (COLMAP maps on one thread here, so the same
+#: matches map to the same model) instead of mapping again.
+AFTER_MAPPING = {"--refine-tracks", "--extend-tracks", "--no-extend-tracks", "--extend-views",
+                 "--refine-passes"}
 MIN_GAIN = 1.0        # accuracy: pooled AUC@5 at least this much higher
 SPEED_SLACK = 0.5     # speed: pooled AUC@5 at most this much lower
 MIN_SAVING = 0.10     # speed: end-to-end time at least this share lower
 
 
-def matching_options(options: list[str]) -> tuple[str, ...]:
-    """The options of ``options`` that change the matches (flag and value pairs)."""
+def matching_options(options: list[str], after: set[str] = AFTER_MATCHING) -> tuple[str, ...]:
+    """The options of ``options`` that change the matches (flag and value pairs); with ``after``
+    :data:`AFTER_MAPPING`, those that change the mapped model."""
     out, k = [], 0
     while k < len(options):
         flag = options[k]
         has_value = k + 1 < len(options) and not options[k + 1].startswith("--")
-        if flag not in AFTER_MATCHING:
+        if flag not in after:
             out += options[k : k + 1 + has_value]
         k += 1 + has_value
     return tuple(out)
@@ -131,7 +140,8 @@ def combine(passed: list[str], candidates: dict, summary: dict | None = None) ->
     return [opt for name in passed if name in kept for opt in candidates[name][0]]
 
 
-def run_variant(seq, work: Path, options: list[str], match_dirs: dict) -> tuple[dict, dict, float]:
+def run_variant(seq, work: Path, options: list[str], match_dirs: dict, pairs: str = PAIRS
+                ) -> tuple[dict, dict, float]:
     """``reconstruct`` with ``options`` on ``seq`` in ``work``; the match cache of an earlier run with
     the same matching options is copied in first. Returns (poses, stats, end-to-end seconds)."""
     from affineformer.evaluation import sfm
@@ -143,12 +153,53 @@ def run_variant(seq, work: Path, options: list[str], match_dirs: dict) -> tuple[
     reused = match_dirs.get(key)
     if reused is not None:
         shutil.copytree(reused[0] / "matches", work / "matches")
-    poses, stats = sfm.run_affineformer(seq, work, "sequential:5", options)
+    poses, stats = sfm.run_affineformer(seq, work, pairs, options)
     own = sum(v for k, v in stats.items() if k.startswith("seconds_") and k != "seconds_matching")
     matching = reused[1] if reused is not None else stats.get("seconds_matching", 0.0)
     if reused is None and (work / "matches").is_dir():
         match_dirs[key] = (work, matching)
     return poses, stats, own + matching
+
+
+def mapping_run(options: list[str]) -> list[str]:
+    """The options of the shared mapping run of ``options``: those that change the mapped model, and
+    no refinement."""
+    return [*matching_options(options, AFTER_MAPPING), "--refine-tracks", "0"]
+
+
+def refine_variant(seq, mapped: tuple[Path, dict, float], work: Path, options: list[str], pairs: str = PAIRS
+                   ) -> tuple[dict, dict, float]:
+    """What ``reconstruct`` with ``options`` does after mapping, on a copy of the mapped model of
+    ``mapped`` = (work folder of :func:`mapping_run`'s run, its stats, its end-to-end seconds): the
+    track refinement and extension of ``options`` in ``work``. Returns (poses, stats, end-to-end
+    seconds: the mapping run's plus the refinement's)."""
+    import time
+
+    from affineformer.cli import build_parser
+    from affineformer.commands.reconstruct import colmap_log, refine_model, settle_options
+    from affineformer.evaluation import sfm
+
+    source, stats0, seconds0 = mapped
+    if work.exists():
+        shutil.rmtree(work)
+    work.mkdir(parents=True)
+    model = work / "sparse" / "0"
+    if not (source / "sparse" / "0").is_dir():  # the mapping failed: so would the full run
+        return {}, dict(stats0), seconds0
+    shutil.copytree(source / "sparse" / "0", model)
+    args = build_parser().parse_args(["reconstruct", str(seq.frames), str(work), "--pairs", pairs,
+                                      "--camera-mode", "single", "--quiet", "--colmap-threads",
+                                      str(sfm.COLMAP_THREADS), *options])
+    settle_options(args)
+    refined = 0.0
+    if args.refine_tracks > 0:
+        t = time.perf_counter()
+        with colmap_log(verbose=False):
+            refine_model(args, seq.frames, model)
+        refined = time.perf_counter() - t
+    poses, stats = sfm.reconstruction_poses(model)
+    stats.update({k: v for k, v in stats0.items() if k.startswith("seconds_")}, seconds_refinement=refined)
+    return poses, stats, seconds0 + refined
 
 
 def sequence_list(spec: str, seed: int) -> list[tuple[str, int]]:
@@ -190,6 +241,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--reuse", default=None, metavar="DIR",
                     help="an earlier --output with the same weights: its defaults' matches are reused "
                     "(their matching time counts)")
+    ap.add_argument("--share-mapping", action="store_true",
+                    help="variants that differ from the defaults only after mapping (AFTER_MAPPING) refine a "
+                    "copy of one unrefined model instead of mapping again; their seconds count its run")
+    ap.add_argument("--pool", default=None, metavar="DIR,...",
+                    help="run nothing: pool the --output folders of earlier runs over parts of --sequences "
+                    "(the sequences one of them completed) and judge the round on those")
     ap.add_argument("--round", type=int, default=max(ROUNDS), choices=sorted(ROUNDS),
                     help="the candidates of this round of the rule (default: the latest)")
     args = ap.parse_args(argv)
@@ -206,6 +263,9 @@ def main(argv: list[str] | None = None) -> int:
     render = functools.partial(sfm.render_sequence, cache=args.cache_dir, n_frames=args.frames, size=size)
     seqs = [dataclasses.replace(render(f, seed=seed), name=f if seed == args.seed else f"{f}-{seed}")
             for f, seed in wanted]
+    if args.pool is not None:
+        return report(*pooled_runs([Path(d) for d in args.pool.split(",")], seqs, candidates), candidates,
+                      args, None)
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
     common = ["--weights", args.weights]
@@ -219,14 +279,61 @@ def main(argv: list[str] | None = None) -> int:
             if (earlier / "matches").is_dir() and timing.is_file():
                 seconds = json.loads(timing.read_text()).get("matching", 0.0)
                 match_dirs[matching_options(common)] = (earlier, seconds)
+        mapped = None
+        if args.share_mapping:
+            work = out / seq.name / "mapped"
+            mapped = (work, *run_variant(seq, work, mapping_run(common), match_dirs)[1:])
         for name, opts in variants.items():
-            results[name][seq.name] = run_variant(seq, out / seq.name / name, common + opts, match_dirs)
+            shared = mapped is not None and matching_options(opts, AFTER_MAPPING) == ()
+            run = functools.partial(refine_variant, seq, mapped) if shared else \
+                functools.partial(run_variant, seq, match_dirs=match_dirs)
+            results[name][seq.name] = run(out / seq.name / name, common + opts)
+            save_result(out / seq.name / name, results[name][seq.name])
             print(f"{seq.name} {name}: {pooled([seq], {seq.name: results[name][seq.name]})}", flush=True)
         if not args.no_sift:
             poses, stats = sfm.run_colmap_sift(seq, out / seq.name, "sequential:5")
             seconds = sum(v for k, v in stats.items() if k.startswith("seconds_"))
             results.setdefault("colmap-sift", {})[seq.name] = (poses, stats, seconds)
-    summary = {name: pooled(seqs, res) for name, res in results.items()}
+    return report({name: pooled(seqs, res) for name, res in results.items()}, seqs, candidates, args, out)
+
+
+def save_result(work: Path, result: tuple[dict, dict, float]) -> None:
+    """``work/result.json``: one variant's poses (name -> 4x4 world-to-camera), stats and end-to-end
+    seconds on one sequence, for ``--pool``."""
+    poses, stats, seconds = result
+    doc = {"poses": {n: [[float(v) for v in row] for row in T] for n, T in poses.items()},
+           "stats": stats, "seconds": seconds}
+    (work / "result.json").write_text(json.dumps(doc, default=float))
+
+
+def pooled_runs(dirs: list[Path], seqs, candidates: dict) -> tuple[dict, list]:
+    """The pooled summary of earlier ``--output`` folders (runs over parts of the sequences, e.g. one
+    per core): the sequences of ``seqs`` that one of ``dirs`` completed (every variant's
+    ``result.json``), in the order of ``seqs``. Returns (summary, those sequences)."""
+    import numpy as np
+
+    names = ["defaults", *candidates]
+    results: dict = {name: {} for name in names}
+    done = []
+    for seq in seqs:
+        found = next((d / seq.name for d in dirs if all((d / seq.name / n / "result.json").is_file()
+                                                       for n in names)), None)
+        if found is None:
+            print(f"{seq.name}: not completed in any of the folders, left out")
+            continue
+        done.append(seq)
+        for n in names:
+            doc = json.loads((found / n / "result.json").read_text())
+            poses = {k: np.array(T) for k, T in doc["poses"].items()}
+            results[n][seq.name] = (poses, doc["stats"], doc["seconds"])
+    if not done:
+        raise SystemExit("error: no sequence completed in the given folders")
+    return {name: pooled(done, res) for name, res in results.items()}, done
+
+
+def report(summary: dict, seqs, candidates: dict, args, out: Path | None) -> int:
+    """Print the pooled table, each candidate's verdict and what the rule adopts; write
+    ``out/summary.json`` (when ``out`` is given)."""
     print(f"stream {args.seed}, {', '.join(s.name for s in seqs)} (name-N: stream N), {args.frames} frames, "
           "sequential:5")
     cols = ("auc@5", "auc@10", "auc@20", "med.rot", "reg", "seconds")
@@ -242,7 +349,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.only_combined is None:
         adopted = combine(passed, candidates, summary)
         print("adopt: " + (" ".join(adopted) if passed else "nothing (the defaults stay)"))
-    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float))
+    if out is not None:
+        (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float))
     return 0
 
 

@@ -4,10 +4,12 @@ cameras."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 
 import numpy as np
+import pytest
 import torch
 
 from affineformer import Matcher
@@ -76,6 +78,42 @@ def test_reconstruct_with_track_refinement(tmp_path, capsys):
     assert timings["matching"] > 0 and timings["mapping"] > 0
     assert {f"seconds_{k}" for k in stages} <= set(stats)
     assert "pairs/s" in next(ln for ln in out.splitlines() if ln.startswith("matched "))
+
+
+def test_shared_mapping_refines_to_the_full_runs_model(load_script, tmp_path, capsys):
+    """scripts/validate_sfm_defaults.py --share-mapping: refining a copy of the unrefined model of a
+    ``--refine-tracks 0`` run gives the model of the full ``reconstruct`` run (same poses, points and
+    observations; COLMAP maps on one thread), its seconds are the mapping run's plus the refinement's,
+    and ``--pool`` reads the saved results back as the run's own summary."""
+    script = load_script("validate_sfm_defaults")
+    seq = sfm.render_sequence("room", tmp_path / "cache", n_frames=6, size=(256, 192))
+    # the small frames' options of test_reconstruct_with_track_refinement, with the extension limited
+    options = ["--min-confidence", "0", "--max-error", "4", "--keypoint-stride", "1", "--extend-views", "2"]
+    run = script.mapping_run(options)
+    assert run == [*options[:6], "--refine-tracks", "0"]
+    match_dirs: dict = {}
+    full = script.run_variant(seq, tmp_path / "full", options, match_dirs, pairs="sequential:2")
+    mapped = (tmp_path / "mapped", *script.run_variant(seq, tmp_path / "mapped", run, match_dirs,
+                                                       pairs="sequential:2")[1:])
+    assert "seconds_refinement" not in mapped[1] and mapped[1]["seconds_mapping"] > 0
+    shared = script.refine_variant(seq, mapped, tmp_path / "shared", options, pairs="sequential:2")
+    assert "observations added by track extension" in capsys.readouterr().out
+    assert len(full[0]) >= 5 and set(shared[0]) == set(full[0])
+    for name, T in full[0].items():
+        np.testing.assert_allclose(shared[0][name], T, atol=1e-9)
+    for key in ("points", "track_length", "reprojection_error"):
+        assert shared[1][key] == pytest.approx(full[1][key], abs=1e-9)
+    refined = shared[1]["seconds_refinement"]
+    assert refined > 0 and shared[2] == pytest.approx(mapped[2] + refined)
+    # the results as saved for --pool, read back by name
+    for name, result in (("defaults", full), ("a", shared)):
+        (tmp_path / "pool" / "room" / name).mkdir(parents=True)
+        script.save_result(tmp_path / "pool" / "room" / name, result)
+    seq = dataclasses.replace(seq, name="room")
+    summary, done = script.pooled_runs([tmp_path / "pool"], [seq], {"a": (options, "speed")})
+    own = script.pooled([seq], {"room": shared})
+    assert done == [seq] and summary["a"]["auc@5"] == pytest.approx(own["auc@5"])
+    assert summary["defaults"]["seconds"] == pytest.approx(full[2])
 
 
 def test_coarse_lattice_is_where_the_matcher_puts_first_image_keypoints():

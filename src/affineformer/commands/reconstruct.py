@@ -144,13 +144,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def run(args: argparse.Namespace) -> int:
-    import sys
-    from pathlib import Path
-
+def settle_options(args: argparse.Namespace) -> None:
+    """Fill in the defaults that depend on other options (the refinement and extension follow the
+    backend and each other) and reject inconsistent or out-of-range values with a one-line error
+    (:class:`~affineformer.errors.UserError`), in place. ``run`` calls it first; a script that runs a
+    stage of its own (the refinement of a copied model) calls it on the same parsed options."""
     from ..errors import UserError
-    from ..sfm import list_images, make_pairs, parse_shard, shard_pairs
-    from ..sfm.pipeline import StageClock, match_pairs, reconstruct_from_cache
 
     if getattr(args, "min_verified", None) is None:
         # COLMAP verifies every pair itself (15 inliers); a pair-level overlap check tuned for two-view
@@ -186,6 +185,17 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--min-matches must be at least 1, got {args.min_matches}")
     if not args.global_ba_growth > 1.0:
         raise UserError(f"--global-ba-growth must be above 1, got {args.global_ba_growth}")
+
+
+def run(args: argparse.Namespace) -> int:
+    import sys
+    from pathlib import Path
+
+    from ..errors import UserError
+    from ..sfm import list_images, make_pairs, parse_shard, shard_pairs
+    from ..sfm.pipeline import StageClock, match_pairs, reconstruct_from_cache
+
+    settle_options(args)
     images, output = Path(args.images), Path(args.output)
     names = list_images(images)
     pairs = make_pairs(names, args.pairs)
