@@ -75,11 +75,23 @@ ROUNDS: dict[int, dict[str, tuple[list[str], str]]] = {
         "extend-views-4": (["--extend-views", "4"], "speed"),
     },
 }
+
+
+def after_matching() -> set[str]:
+    """``reconstruct``'s option strings that do not key its match cache (``--device`` included: the
+    key holds the precision it resolves to): those outside
+    :data:`affineformer.commands.reconstruct.MATCHING_OPTIONS`."""
+    from affineformer.cli import build_parser
+    from affineformer.commands.reconstruct import MATCHING_OPTIONS
+
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    actions = sub.choices["reconstruct"]._actions
+    return {flag for a in actions for flag in a.option_strings if a.dest not in MATCHING_OPTIONS}
+
+
 #: reconstruct options that act after matching: a run differing from another only in these can
 #: reuse its match cache.
-AFTER_MATCHING = {"--refine-tracks", "--min-confidence", "--quantum", "--min-matches", "--colmap-threads",
-                  "--max-error", "--keypoint-stride", "--coarse-tracks", "--extend-tracks",
-                  "--global-ba-growth", "--extend-views", "--refine-passes"}
+AFTER_MATCHING = after_matching()
 #: reconstruct options that act after mapping (on the mapped model: the track refinement and
 #: extension): with ``--share-mapping`` a run differing from the defaults only in these refines a copy
 #: of one unrefined model of the defaults' options (COLMAP maps on one thread here, so the same

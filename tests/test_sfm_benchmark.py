@@ -3,6 +3,8 @@ its pairwise metric has known answers, and COLMAP's SIFT pipeline reconstructs a
 
 from __future__ import annotations
 
+import json
+
 import cv2
 import numpy as np
 import pytest
@@ -159,6 +161,16 @@ def test_sfm_defaults_rule(load_script):
     after = ["--refine-tracks", "1", "--min-confidence", "0.8"]
     assert script.matching_options(shipped + after) == tuple(shipped)
     assert script.matching_options(shipped + ["--prewarp", "none"]) == (*shipped, "--prewarp", "none")
+    # the options that key reconstruct's match cache are the only ones that are not after matching
+    from affineformer.cli import build_parser
+    from affineformer.commands.reconstruct import MATCHING_OPTIONS, matcher_settings
+
+    args = build_parser().parse_args(["reconstruct", "images", "out"])
+    assert set(json.loads(matcher_settings(args))) == set(MATCHING_OPTIONS)
+    assert {"--extend-views", "--refine-passes", "--global-ba-growth", "--quantum", "--min-confidence",
+            "--device", "--no-extend-tracks"} <= script.AFTER_MATCHING
+    assert not {"--weights", "--threshold", "--prewarp", "--precision", "--max-size", "--backend",
+                "--variant", "--min-verified"} & script.AFTER_MATCHING
     both = script.combine(["refine-tracks-1", "prewarp-none"], script.ROUNDS[1])
     assert both == ["--refine-tracks", "1", "--prewarp", "none"]
     # round 2: candidates that set a common option conflict, the higher pooled AUC@5 is kept

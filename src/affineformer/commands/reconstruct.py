@@ -348,6 +348,15 @@ def refine_model(args: argparse.Namespace, images, model_path, match_fn=None, ma
     )
 
 
+#: The options (argparse destinations) whose values key the match cache (:func:`matcher_settings`);
+#: every other option of ``reconstruct`` acts after matching, so changing it reuses the cached matches
+#: (scripts/validate_sfm_defaults.py derives its ``AFTER_MATCHING`` from this).
+MATCHING_OPTIONS = ("variant", "weights", "max_size", "threshold", "prewarp", "min_verified", "rotation",
+                    "scale", "backend", "precision")
+#: the values of those that a namespace built without the matcher's full option set may lack
+MATCHING_DEFAULTS = {"min_verified": None, "rotation": "none", "scale": "none", "backend": "torch"}
+
+
 def matcher_settings(args: argparse.Namespace) -> str:
     """The options that change the matches (the cache key); the device is deliberately not one, the
     precision it resolves to is. ``--min-confidence`` is not one either: the cache keeps every match
@@ -372,21 +381,10 @@ def matcher_settings(args: argparse.Namespace) -> str:
             weights = f"{weights}:{os.path.abspath(path)}:{st.st_size}:{int(st.st_mtime)}"
         except (OSError, TypeError):
             pass  # the Matcher reports the missing file (TypeError: none shipped, path is None)
-    return json.dumps(
-        {
-            "variant": args.variant,
-            "weights": weights,
-            "max_size": args.max_size,
-            "threshold": args.threshold,
-            "prewarp": args.prewarp,
-            "min_verified": getattr(args, "min_verified", None),
-            "rotation": getattr(args, "rotation", "none"),
-            "scale": getattr(args, "scale", "none"),
-            "backend": getattr(args, "backend", "torch"),
-            "precision": resolve_precision(args.precision, resolve_device(args.device)),
-        },
-        sort_keys=True,
-    )
+    values = {dest: getattr(args, dest, MATCHING_DEFAULTS.get(dest)) for dest in MATCHING_OPTIONS}
+    precision = resolve_precision(args.precision, resolve_device(args.device))
+    values |= {"weights": weights, "precision": precision}
+    return json.dumps(values, sort_keys=True)
 
 
 class PairMatcher:
