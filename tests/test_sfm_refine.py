@@ -80,11 +80,12 @@ def test_reconstruct_with_track_refinement(tmp_path, capsys):
     assert "pairs/s" in next(ln for ln in out.splitlines() if ln.startswith("matched "))
 
 
-def test_shared_mapping_refines_to_the_full_runs_model(load_script, tmp_path, capsys):
+def test_shared_mapping_refines_to_the_full_runs_model(load_script, tmp_path, capfd):
     """scripts/validate_sfm_defaults.py --share-mapping: refining a copy of the unrefined model of a
     ``--refine-tracks 0`` run gives the model of the full ``reconstruct`` run (same poses, points and
     observations; COLMAP maps on one thread), its seconds are the mapping run's plus the refinement's,
-    and ``--pool`` reads the saved results back as the run's own summary."""
+    and ``--pool`` reads the saved results back as the run's own summary; with ``--quiet`` nothing of
+    COLMAP's bundle adjustment reports is printed."""
     script = load_script("validate_sfm_defaults")
     seq = sfm.render_sequence("room", tmp_path / "cache", n_frames=6, size=(256, 192))
     # the small frames' options of test_reconstruct_with_track_refinement, with the extension limited
@@ -97,7 +98,9 @@ def test_shared_mapping_refines_to_the_full_runs_model(load_script, tmp_path, ca
                                                        pairs="sequential:2")[1:])
     assert "seconds_refinement" not in mapped[1] and mapped[1]["seconds_mapping"] > 0
     shared = script.refine_variant(seq, mapped, tmp_path / "shared", options, pairs="sequential:2")
-    assert "observations added by track extension" in capsys.readouterr().out
+    out, err = capfd.readouterr()
+    assert "observations added by track extension" in out
+    assert "Bundle adjustment report" not in out + err  # --quiet: COLMAP's reports too
     assert len(full[0]) >= 5 and set(shared[0]) == set(full[0])
     for name, T in full[0].items():
         np.testing.assert_allclose(shared[0][name], T, atol=1e-9)

@@ -188,8 +188,13 @@ def refine_reconstruction(
         inside = np.isfinite(new).all(1) & (new[:, 0] >= 0) & (new[:, 0] <= w) & (new[:, 1] >= 0)
         return new, inside & (new[:, 1] <= h)
 
+    # the solver's report ignores the log level that `reconstruct --quiet` sets (and a call of the
+    # extension resets that level): print it only when the caller logs at INFO
+    report = pycolmap.logging.minloglevel <= 0
+
     def adjust() -> None:
         options = pycolmap.BundleAdjustmentOptions()
+        options.print_summary = report
         pycolmap.bundle_adjustment(rec, options)
         if max_error is not None:
             pycolmap.ObservationManager(rec).filter_all_points3D(float(max_error), FILTER_MIN_TRI_ANGLE)
