@@ -420,7 +420,7 @@ def test_reconstruct_has_its_own_confidence_floor():
     assert parser.parse_args(["match", "a.png", "b.png", "-o", "m.npz"]).min_confidence == 0.0
 
 
-def test_reconstruct_defaults_of_rounds_3_to_7():
+def test_reconstruct_defaults_of_rounds_3_to_9():
     """docs/design.md "SfM defaults", rounds 3-7: ``reconstruct`` keeps every match (round 5's stride 2
     undone in round 7), hands COLMAP a 1 px error bound and refines the tracks once, except with the
     ONNX backend, whose graph has no fine features to read (there it is off unless asked for, and
@@ -452,6 +452,22 @@ def test_reconstruct_defaults_of_rounds_3_to_7():
     with pytest.raises(UserError, match="not found"):
         run(ns)
     assert ns.refine_tracks == REFINE_TRACKS and ns.extend_tracks is True
+    # round 9: the extension tries at most EXTEND_VIEWS views per track where it runs; without it
+    # the limit stays off, and no error; the refiner keeps the weights' own passes
+    from affineformer.commands.reconstruct import EXTEND_VIEWS, settle_options
+
+    assert EXTEND_VIEWS == 4 and (ns.extend_views, ns.refine_passes) == (EXTEND_VIEWS, 0)
+    for off in (["--no-extend-tracks"], ["--refine-tracks", "0"]):
+        ns = cli.build_parser().parse_args(["reconstruct", "a", "b", *off])
+        settle_options(ns)
+        assert ns.extend_views == 0
+    zero = ["--extend-views", "0", "--refine-passes", "0"]
+    ns = cli.build_parser().parse_args(["reconstruct", "a", "b", *zero])
+    settle_options(ns)  # 0: every covisible view, as before round 9
+    assert (ns.extend_views, ns.refine_passes) == (0, 0)
+    ns = cli.build_parser().parse_args(["reconstruct", "a", "b", "--no-extend-tracks", "--extend-views", "3"])
+    with pytest.raises(UserError, match="--extend-views"):
+        settle_options(ns)
 
 
 def _max_observation_error(model_dir) -> float:

@@ -40,6 +40,10 @@ GLOBAL_BA_GROWTH = 2.0
 EXTEND_TRACKS = True
 #: rounds of multi-view track refinement by default (round 4; with ``--backend torch`` only).
 REFINE_TRACKS = 1
+#: the track extension tries at most this many views per track, those farthest from its reference
+#: (0: every covisible view); docs/design.md "SfM defaults", round 9: pooled AUC@5 97.8 -> 97.7 on six
+#: validation sequences in 41 % less time end to end.
+EXTEND_VIEWS = 4
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -127,9 +131,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "refined, docs/design.md 'SfM defaults' round 7)",
     )
     p.add_argument(
-        "--extend-views", type=int, default=0, metavar="N",
+        "--extend-views", type=int, default=None, metavar="N",
         help="with --extend-tracks: try at most N views per track, those farthest from its reference view "
-        "(default 0: every covisible view)",
+        f"(0: every covisible view; default {EXTEND_VIEWS} with the extension, docs/design.md 'SfM defaults' "
+        "round 9)",
     )
     p.add_argument(
         "--refine-passes", type=int, default=0, metavar="N",
@@ -163,6 +168,8 @@ def settle_options(args: argparse.Namespace) -> None:
         raise UserError("--refine-tracks reads the network's fine features: use --backend torch")
     if args.extend_tracks is None:  # the default follows the refinement it needs
         args.extend_tracks = EXTEND_TRACKS and args.refine_tracks > 0
+    if args.extend_views is None:  # round 9's default applies where the extension it limits runs
+        args.extend_views = EXTEND_VIEWS if args.extend_tracks else 0
     if args.extend_views < 0:
         raise UserError(f"--extend-views must be at least 0, got {args.extend_views}")
     if args.extend_views and not args.extend_tracks:
