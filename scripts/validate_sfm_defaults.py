@@ -199,9 +199,7 @@ def refine_variant(seq, mapped: tuple[Path, dict, float], work: Path, options: l
     if not (source / "sparse" / "0").is_dir():  # the mapping failed: so would the full run
         return {}, dict(stats0), seconds0
     shutil.copytree(source / "sparse" / "0", model)
-    args = build_parser().parse_args(["reconstruct", str(seq.frames), str(work), "--pairs", pairs,
-                                      "--camera-mode", "single", "--quiet", "--colmap-threads",
-                                      str(sfm.COLMAP_THREADS), *options])
+    args = build_parser().parse_args([*sfm.reconstruct_argv(seq, work, pairs), *options])
     settle_options(args)
     refined = 0.0
     if args.refine_tracks > 0:

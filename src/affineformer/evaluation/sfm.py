@@ -244,14 +244,20 @@ def reconstruction_poses(model) -> tuple[dict[str, np.ndarray], dict]:
     return poses, stats
 
 
+def reconstruct_argv(seq: Sequence, work: Path, pairs: str) -> list[str]:
+    """The benchmark's ``affineformer reconstruct`` command line on ``seq`` into ``work`` (single
+    camera, ``pairs``, quiet, COLMAP on :data:`COLMAP_THREADS`), before any extra options."""
+    return ["reconstruct", str(seq.frames), str(work), "--pairs", pairs, "--camera-mode", "single", "--quiet",
+            "--colmap-threads", str(COLMAP_THREADS)]
+
+
 def run_affineformer(seq: Sequence, work: Path, pairs: str, extra: list[str] | None = None):
     """``affineformer reconstruct`` on ``seq`` (single camera, ``pairs``, COLMAP on
     :data:`COLMAP_THREADS`) -> poses, stats (with the seconds of its stages, ``seconds_<stage>``)."""
     from ..cli import main as cli_main
 
     out = work
-    args = ["reconstruct", str(seq.frames), str(out), "--pairs", pairs, "--camera-mode", "single", "--quiet",
-            "--colmap-threads", str(COLMAP_THREADS)]
+    args = reconstruct_argv(seq, out, pairs)
     model = out / "sparse" / "0"
     ok = cli_main(args + list(extra or [])) == 0 and model.is_dir()
     timing_file = out / "timings.json"
