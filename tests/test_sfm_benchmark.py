@@ -208,3 +208,43 @@ def test_match_errors_of_a_cache_against_the_scene(load_script, tmp_path, capsys
     line = capsys.readouterr().out.splitlines()[0]
     assert "median error 0.50" in line and "within 1 px 1.000" in line
     assert "mean error vector (within 2 px) +0.500 +0.000" in line or "+0.500 -0.000" in line
+
+
+def test_runs_on_disjoint_sequences_pool_into_one_result(tmp_path, capsys):
+    """``eval sfm --pool``: two runs of COLMAP's SIFT pipeline, one sequence each, pool into the result
+    of both sequences, its overall recomputed from every pair (checked against the errors of the two
+    models read back from their folders); a sequence in two runs, a run of another stream or a
+    missing file gives one line."""
+
+    seqs = [sfm.render_sequence(f, tmp_path / "cache", n_frames=8, size=(256, 192)) for f in ("room", "clutter")]
+    dirs = []
+    for seq in seqs:
+        res = sfm.evaluate_sfm([seq], ("colmap-sift",), tmp_path / seq.name / "work", "sequential:3")
+        res["seed"] = sfm.SFM_SEED
+        (tmp_path / seq.name / "results.json").write_text(json.dumps(res, default=float))
+        dirs.append(str(tmp_path / seq.name))
+    assert main(["eval", "sfm", "--pool", ",".join(dirs), "--output", str(tmp_path / "all")]) == 0
+    assert "overall" in capsys.readouterr().out
+    pooled = json.loads((tmp_path / "all" / "results.json").read_text())["methods"]["colmap-sift"]
+    assert list(pooled["sequences"]) == ["room", "clutter"]
+    rows, registered = [], 0
+    for seq in seqs:
+        models = (tmp_path / seq.name / "work" / seq.folder.name / "colmap-sift" / "sparse").iterdir()
+        poses = max((sfm.reconstruction_poses(m)[0] for m in models), key=len)  # the largest, as the run takes
+        rows += sfm.pairwise_errors(seq.poses(), poses)
+        registered += len(poses)
+    expected = sfm.summarize(rows, registered, 16)
+    assert registered >= 12 and len(rows) == 2 * 28
+    for key, value in expected.items():
+        assert pooled["overall"][key] == pytest.approx(value, rel=1e-12), key
+    assert pooled["overall"]["points"] == sum(pooled["sequences"][s]["points"] for s in ("room", "clutter"))
+
+    other = json.loads((tmp_path / "room" / "results.json").read_text())
+    other["seed"] = 7
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "results.json").write_text(json.dumps(other))
+    assert main(["eval", "sfm", "--pool", f"{dirs[0]},{dirs[0]}"]) == 2
+    assert main(["eval", "sfm", "--pool", f"{dirs[1]},{tmp_path / 'other'}"]) == 2
+    assert main(["eval", "sfm", "--pool", str(tmp_path / "missing")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 3 and all(line.startswith("error: ") for line in err)

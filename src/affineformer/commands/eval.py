@@ -133,8 +133,77 @@ Example:
 """
 
 
-def run_sfm(args: argparse.Namespace) -> int:
+def print_sfm_table(results: dict, title: str) -> None:
+    """The table of an sfm benchmark result (a row per sequence and method, then the overall rows)
+    and the seconds per stage of each method."""
+    methods = list(results["methods"])
+    sequences = list(results["methods"][methods[0]]["sequences"]) if methods else []
+    keys = ("auc@5", "auc@10", "auc@20", "median_rot", "median_trans", "registered", "points",
+            "reprojection_error", "seconds")
+    header = f"{'sequence':10s} {'method':22s} " + " ".join(f"{k[:10]:>10s}" for k in keys)
+    print(title)
+    print(header + "\n" + "-" * len(header))
+    for seq in [*sequences, "overall"]:
+        for m in methods:
+            r = results["methods"][m]["overall" if seq == "overall" else "sequences"]
+            row = r if seq == "overall" else r[seq]
+            cells = []
+            for k in keys:
+                v = row.get(k, float("nan"))
+                if k == "registered":
+                    cells.append(f"{row['registered']}/{row['images']}")
+                else:
+                    cells.append(f"{v:.2f}" if k in ("reprojection_error",) else f"{v:.1f}")
+            print(f"{seq:10s} {m:22s} " + " ".join(f"{c:>10s}" for c in cells))
+    for m in methods:
+        stages = {k[len("seconds_"):]: v for k, v in results["methods"][m]["overall"].items()
+                  if k.startswith("seconds_")}
+        if stages:
+            listed = ", ".join(f"{k} {v:.1f}" for k, v in stages.items())
+            print(f"seconds per stage, all sequences, {m}: {listed}")
+
+
+def _write_results(results: dict, output: str | None) -> None:
     import json
+    from pathlib import Path
+
+    from ..io import atomic_output
+
+    if output:
+        out = Path(output)
+        out.mkdir(parents=True, exist_ok=True)
+        with atomic_output(out / "results.json") as tmp:
+            Path(tmp).write_text(json.dumps(results, indent=1, default=float))
+        print(f"wrote {out / 'results.json'}")
+
+
+def pool_sfm(args: argparse.Namespace) -> int:
+    """``eval sfm --pool DIR,...``: the results.json of runs on disjoint sequences as one result."""
+    import json
+    from pathlib import Path
+
+    from ..errors import UserError
+    from ..evaluation.sfm import pool_results
+
+    dirs = [d.strip() for d in args.pool.split(",") if d.strip()]
+    runs = []
+    for d in dirs:
+        f = Path(d) / "results.json"
+        try:
+            runs.append(json.loads(f.read_text()))
+        except FileNotFoundError:
+            raise UserError(f"--pool: {f} does not exist") from None
+        except (OSError, ValueError) as exc:
+            raise UserError(f"--pool: {f} is not a readable results.json ({exc})") from None
+    results = pool_results(runs, dirs)
+    n = len(next(iter(results["methods"].values()))["sequences"]) if results["methods"] else 0
+    print_sfm_table(results, f"sfm, stream {results['seed']}, pairs {results['pairs']}: {n} sequences pooled "
+                             f"from {', '.join(dirs)}")
+    _write_results(results, args.output)
+    return 0
+
+
+def run_sfm(args: argparse.Namespace) -> int:
     import shlex
     import tempfile
     from pathlib import Path
@@ -142,6 +211,8 @@ def run_sfm(args: argparse.Namespace) -> int:
     from ..errors import UserError
     from ..evaluation.sfm import SFM_METHODS, evaluate_sfm, render_sequence
 
+    if args.pool:
+        return pool_sfm(args)
     methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
     unknown = [m for m in methods if m not in SFM_METHODS]
     if not methods or unknown:
@@ -167,35 +238,10 @@ def run_sfm(args: argparse.Namespace) -> int:
     work = args.work_dir or (str(Path(args.output) / "work") if args.output else tempfile.mkdtemp())
     results = evaluate_sfm(sequences, methods, work, args.pairs, extra_args=extra)
     results["seed"] = args.seed
-    keys = ("auc@5", "auc@10", "auc@20", "median_rot", "median_trans", "registered", "points",
-            "reprojection_error", "seconds")
-    header = f"{'sequence':10s} {'method':22s} " + " ".join(f"{k[:10]:>10s}" for k in keys)
-    print(f"sfm ({args.benchmark}, stream {args.seed}), {len(sequences)} sequences of {args.frames} frames "
-          f"at {w}x{h}, pairs {args.pairs}" + (f", reconstruct {args.reconstruct_args}" if extra else ""))
-    print(header + "\n" + "-" * len(header))
-    for seq in [*(s.name for s in sequences), "overall"]:
-        for m in methods:
-            r = results["methods"][m]["overall" if seq == "overall" else "sequences"]
-            row = r if seq == "overall" else r[seq]
-            cells = []
-            for k in keys:
-                v = row.get(k, float("nan"))
-                if k == "registered":
-                    cells.append(f"{row['registered']}/{row['images']}")
-                else:
-                    cells.append(f"{v:.2f}" if k in ("reprojection_error",) else f"{v:.1f}")
-            print(f"{seq:10s} {m:22s} " + " ".join(f"{c:>10s}" for c in cells))
-    for m in methods:
-        stages = {k[len("seconds_"):]: v for k, v in results["methods"][m]["overall"].items()
-                  if k.startswith("seconds_")}
-        if stages:
-            listed = ", ".join(f"{k} {v:.1f}" for k, v in stages.items())
-            print(f"seconds per stage, all sequences, {m}: {listed}")
-    if args.output:
-        out = Path(args.output)
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "results.json").write_text(json.dumps(results, indent=1, default=float))
-        print(f"wrote {out / 'results.json'}")
+    print_sfm_table(results, f"sfm ({args.benchmark}, stream {args.seed}), {len(sequences)} sequences of "
+                             f"{args.frames} frames at {w}x{h}, pairs {args.pairs}"
+                             + (f", reconstruct {args.reconstruct_args}" if extra else ""))
+    _write_results(results, args.output)
     return 0
 
 
@@ -258,6 +304,9 @@ def register(subparsers) -> None:
     sfm.add_argument("--work-dir", default=None, help="reconstructions (default: OUTPUT/work or a temp dir)")
     sfm.add_argument("--output", default=None, help="folder for results.json")
     sfm.add_argument("--quiet", action="store_true")
+    sfm.add_argument("--pool", default=None, metavar="DIR,DIR,...",
+                     help="run nothing: pool the results.json of earlier runs on other sequences (for "
+                          "example one process per family) into one table, written to --output if given")
     sfm.set_defaults(func=run_sfm)
 
 

@@ -307,7 +307,9 @@ def evaluate_sfm(
 ) -> dict:
     """Run every method on every sequence (in turn, same pairs scheme); per sequence and overall
     metrics (overall: the pairs of all sequences pooled). ``extra_args``: more ``reconstruct``
-    options for the affineformer methods."""
+    options for the affineformer methods. Each sequence's entry keeps its pairs' errors
+    (``pair_errors``: ``[rot, trans]`` in degrees per pair, sorted pair order), so that runs on
+    disjoint sequences pool exactly (:func:`pool_results`)."""
     work_dir = Path(work_dir)
     sequential_overlap(pairs)  # a bad scheme fails before any reconstruction
     out: dict = {"pairs": pairs, "methods": {}}
@@ -315,7 +317,7 @@ def evaluate_sfm(
         if m not in SFM_METHODS:
             raise UserError(f"unknown sfm method {m!r}; choose from {', '.join(SFM_METHODS)}")
     for m in methods:
-        per_seq, pooled, reg, n_img, secs = {}, [], 0, 0, 0.0
+        per_seq = {}
         for seq in sequences:
             work = work_dir / seq.folder.name
             work.mkdir(parents=True, exist_ok=True)
@@ -328,16 +330,61 @@ def evaluate_sfm(
             dt = time.perf_counter() - t0
             rows = pairwise_errors(seq.poses(), poses)
             row = summarize(rows, len(set(poses) & set(seq.names)), len(seq.names))
-            row.update(stats, seconds=dt)
+            row.update(stats, seconds=dt, pair_errors=[[r["rot"], r["trans"]] for r in rows])
             per_seq[seq.name] = row
-            pooled += rows
-            reg, n_img, secs = reg + row["registered"], n_img + row["images"], secs + dt
-        points = sum(r["points"] for r in per_seq.values())
-        errs = [r["reprojection_error"] for r in per_seq.values() if np.isfinite(r["reprojection_error"])]
-        reproj = float(np.mean(errs)) if errs else float("nan")
-        overall = {**summarize(pooled, reg, n_img), "seconds": secs, "points": points,
-                   "reprojection_error": reproj}
-        for key in sorted({k for r in per_seq.values() for k in r if k.startswith("seconds_")}):
-            overall[key] = float(sum(r.get(key, 0.0) for r in per_seq.values()))
-        out["methods"][m] = {"overall": overall, "sequences": per_seq}
+        out["methods"][m] = {"overall": overall_row(per_seq), "sequences": per_seq}
+    return out
+
+
+def overall_row(per_seq: dict[str, dict]) -> dict:
+    """The ``overall`` entry of a method from its sequences' entries (each with ``pair_errors``): the
+    metrics of :func:`summarize` over all their pairs pooled, the registered images, points and
+    seconds (each stage's too) summed, the mean of the finite reprojection errors."""
+    pooled = [{"rot": float(r), "trans": float(t), "error": max(float(r), float(t))}
+              for row in per_seq.values() for r, t in row["pair_errors"]]
+    reg = sum(int(r["registered"]) for r in per_seq.values())
+    n_img = sum(int(r["images"]) for r in per_seq.values())
+    errs = [r["reprojection_error"] for r in per_seq.values() if np.isfinite(r["reprojection_error"])]
+    overall = {**summarize(pooled, reg, n_img),
+               "seconds": float(sum(r["seconds"] for r in per_seq.values())),
+               "points": int(sum(r["points"] for r in per_seq.values())),
+               "reprojection_error": float(np.mean(errs)) if errs else float("nan")}
+    for key in sorted({k for r in per_seq.values() for k in r if k.startswith("seconds_")}):
+        overall[key] = float(sum(r.get(key, 0.0) for r in per_seq.values()))
+    return overall
+
+
+def pool_results(runs: list[dict], names: list[str] | None = None) -> dict:
+    """One result of the benchmark from runs on disjoint sequences (the dicts :func:`evaluate_sfm`
+    returns, as read back from their results.json): every method's sequences gathered and its
+    ``overall`` recomputed from all their pairs (:func:`overall_row`), as if one run had done them
+    all. The runs must share the pairs scheme and the stream (``seed``), and every method must end
+    up with the same sequences. ``names``: labels of the runs in error messages."""
+    if not runs:
+        raise UserError("nothing to pool")
+    names = list(names) if names else [f"run {i + 1}" for i in range(len(runs))]
+    if len(names) != len(runs):
+        raise ValueError("one name per run")
+    for key in ("pairs", "seed"):
+        values = sorted({json.dumps(r.get(key)) for r in runs})
+        if len(values) > 1:
+            raise UserError(f"the runs differ in {key} ({', '.join(values)}); pool runs of one benchmark")
+    gathered: dict[str, dict[str, dict]] = {}
+    for run, name in zip(runs, names, strict=True):
+        for m, entry in run.get("methods", {}).items():
+            into = gathered.setdefault(m, {})
+            for seq, row in entry.get("sequences", {}).items():
+                if seq in into:
+                    raise UserError(f"{name}: sequence {seq!r} of {m} is in another pooled run too")
+                if "pair_errors" not in row:
+                    raise UserError(f"{name}: sequence {seq!r} of {m} has no pair errors (a results.json "
+                                    "written before they were kept); run it again")
+                into[seq] = row
+    covered = {m: sorted(seqs) for m, seqs in gathered.items()}
+    if len({tuple(v) for v in covered.values()}) > 1:
+        listed = "; ".join(f"{m}: {', '.join(v)}" for m, v in covered.items())
+        raise UserError(f"the pooled runs do not give every method the same sequences ({listed})")
+    out: dict = {"pairs": runs[0].get("pairs"), "seed": runs[0].get("seed"), "pooled": names, "methods": {}}
+    for m, per_seq in gathered.items():
+        out["methods"][m] = {"overall": overall_row(per_seq), "sequences": per_seq}
     return out
