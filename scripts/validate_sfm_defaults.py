@@ -74,6 +74,9 @@ ROUNDS: dict[int, dict[str, tuple[list[str], str]]] = {
         "extend-views-4-passes-2": (["--extend-views", "4", "--refine-passes", "2"], "speed"),
         "extend-views-4": (["--extend-views", "4"], "speed"),
     },
+    10: {  # re-judges round 9's choice on more sequences (docs/design.md "SfM defaults", round 10)
+        "extend-views-0": (["--extend-views", "0"], "revert"),
+    },
 }
 
 
@@ -101,6 +104,7 @@ AFTER_MAPPING = {"--refine-tracks", "--extend-tracks", "--no-extend-tracks", "--
 MIN_GAIN = 1.0        # accuracy: pooled AUC@5 at least this much higher
 SPEED_SLACK = 0.5     # speed: pooled AUC@5 at most this much lower
 MIN_SAVING = 0.10     # speed: end-to-end time at least this share lower
+REVERT_GAIN = 0.3     # revert (round 10): a speed choice is undone if it costs at least this much AUC@5
 
 
 def matching_options(options: list[str], after: set[str] = AFTER_MATCHING) -> tuple[str, ...]:
@@ -128,9 +132,13 @@ def verdict(base: dict, cand: dict, kind: str) -> tuple[bool, str]:
         ok, need = accurate, f"AUC@5 >= +{MIN_GAIN:g}"
     elif kind == "speed":
         ok, need = fast, f"AUC@5 >= -{SPEED_SLACK:g} and time >= {MIN_SAVING:.0%} lower"
-    else:  # "either": passes as an accuracy or as a speed candidate
+    elif kind == "revert":  # undoes an earlier speed choice at any time, if that cost enough AUC@5
+        ok, need = gain >= REVERT_GAIN, f"AUC@5 >= +{REVERT_GAIN:g}"
+    elif kind == "either":  # passes as an accuracy or as a speed candidate
         ok = accurate or fast
         need = f"AUC@5 >= +{MIN_GAIN:g}, or AUC@5 >= -{SPEED_SLACK:g} and time >= {MIN_SAVING:.0%} lower"
+    else:
+        raise ValueError(f"unknown kind of candidate {kind!r}")
     line = (f"AUC@5 {base['auc@5']:.1f} -> {cand['auc@5']:.1f} ({gain:+.1f}), seconds {base['seconds']:.0f} "
             f"-> {cand['seconds']:.0f} ({-saving:+.0%}); needs {need}: {'pass' if ok else 'FAIL'}")
     return ok, line

@@ -155,6 +155,11 @@ def test_sfm_defaults_rule(load_script):
     assert script.verdict(base, {"auc@5": 51.0, "seconds": 400.0}, "either")[0]
     assert script.verdict(base, {"auc@5": 49.5, "seconds": 180.0}, "either")[0]
     assert not script.verdict(base, {"auc@5": 50.5, "seconds": 190.0}, "either")[0]
+    # "revert" (round 10): undoes a speed choice that cost at least 0.3 AUC@5, whatever the time
+    assert script.verdict(base, {"auc@5": 50.3, "seconds": 400.0}, "revert")[0]
+    assert not script.verdict(base, {"auc@5": 50.29, "seconds": 100.0}, "revert")[0]
+    with pytest.raises(ValueError):
+        script.verdict(base, base, "other")
     assert script.matching_options(shipped_flags := ["--weights", "default", "--coarse-tracks",
                                                      "--refine-tracks", "2"]) == tuple(shipped_flags[:2])
     shipped = ["--weights", "default"]
@@ -216,7 +221,8 @@ def test_runs_on_disjoint_sequences_pool_into_one_result(tmp_path, capsys):
     models read back from their folders); a sequence in two runs, a run of another stream or a
     missing file gives one line."""
 
-    seqs = [sfm.render_sequence(f, tmp_path / "cache", n_frames=8, size=(256, 192)) for f in ("room", "clutter")]
+    seqs = [sfm.render_sequence(f, tmp_path / "cache", n_frames=8, size=(256, 192))
+            for f in ("room", "clutter")]
     dirs = []
     for seq in seqs:
         res = sfm.evaluate_sfm([seq], ("colmap-sift",), tmp_path / seq.name / "work", "sequential:3")
@@ -230,7 +236,7 @@ def test_runs_on_disjoint_sequences_pool_into_one_result(tmp_path, capsys):
     rows, registered = [], 0
     for seq in seqs:
         models = (tmp_path / seq.name / "work" / seq.folder.name / "colmap-sift" / "sparse").iterdir()
-        poses = max((sfm.reconstruction_poses(m)[0] for m in models), key=len)  # the largest, as the run takes
+        poses = max((sfm.reconstruction_poses(m)[0] for m in models), key=len)  # the largest, as the run
         rows += sfm.pairwise_errors(seq.poses(), poses)
         registered += len(poses)
     expected = sfm.summarize(rows, registered, 16)
