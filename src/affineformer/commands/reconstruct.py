@@ -42,7 +42,7 @@ EXTEND_TRACKS = True
 REFINE_TRACKS = 1
 #: the track extension tries at most this many views per track, those farthest from its reference
 #: (0: every covisible view); docs/design.md "SfM defaults", round 9: pooled AUC@5 97.8 -> 97.7 on six
-#: validation sequences in 41 % less time end to end.
+#: validation sequences in 41 % less time end to end; round 10 kept it (every view +0.21 on ten).
 EXTEND_VIEWS = 4
 
 

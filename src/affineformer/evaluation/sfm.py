@@ -205,8 +205,14 @@ def pairwise_errors(gt: dict[str, np.ndarray], est: dict[str, np.ndarray]) -> li
             rot, trans = relative_pose_error(T_gt, T[:3, :3], T[:3, 3])
         else:
             rot, trans = relative_pose_error(T_gt, None, None)
-        rows.append({"pair": (a, b), "rot": rot, "trans": trans, "error": max(rot, trans)})
+        rows.append({"pair": (a, b), **pair_error(rot, trans)})
     return rows
+
+
+def pair_error(rot: float, trans: float) -> dict:
+    """A pair's row of errors (degrees): rotation, translation direction, and the ``error`` the AUC
+    reads, the larger of the two."""
+    return {"rot": rot, "trans": trans, "error": max(rot, trans)}
 
 
 def summarize(rows: list[dict], registered: int, n_images: int) -> dict:
@@ -340,8 +346,7 @@ def overall_row(per_seq: dict[str, dict]) -> dict:
     """The ``overall`` entry of a method from its sequences' entries (each with ``pair_errors``): the
     metrics of :func:`summarize` over all their pairs pooled, the registered images, points and
     seconds (each stage's too) summed, the mean of the finite reprojection errors."""
-    pooled = [{"rot": float(r), "trans": float(t), "error": max(float(r), float(t))}
-              for row in per_seq.values() for r, t in row["pair_errors"]]
+    pooled = [pair_error(float(r), float(t)) for row in per_seq.values() for r, t in row["pair_errors"]]
     reg = sum(int(r["registered"]) for r in per_seq.values())
     n_img = sum(int(r["images"]) for r in per_seq.values())
     errs = [r["reprojection_error"] for r in per_seq.values() if np.isfinite(r["reprojection_error"])]
@@ -363,8 +368,6 @@ def pool_results(runs: list[dict], names: list[str] | None = None) -> dict:
     if not runs:
         raise UserError("nothing to pool")
     names = list(names) if names else [f"run {i + 1}" for i in range(len(runs))]
-    if len(names) != len(runs):
-        raise ValueError("one name per run")
     for key in ("pairs", "seed"):
         values = sorted({json.dumps(r.get(key)) for r in runs})
         if len(values) > 1:
