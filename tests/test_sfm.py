@@ -65,18 +65,19 @@ def project(R: np.ndarray, t: np.ndarray, X: np.ndarray) -> np.ndarray:
     return x[:, :2] / x[:, 2:]
 
 
-def camera_centers(n: int) -> np.ndarray:
-    az = np.deg2rad(np.linspace(25, 65, n))
+def camera_centers(n: int, azimuths: tuple[float, float] = (25.0, 65.0)) -> np.ndarray:
+    """``n`` centres on a circle of radius 6 at height 3.5, azimuths (degrees) evenly from first to last."""
+    az = np.deg2rad(np.linspace(*azimuths, n))
     return np.stack([6 * np.cos(az), 6 * np.sin(az), np.full(n, 3.5)], axis=1)
 
 
-def render_scene(folder, n_views: int = 4, tex: int = 256):
-    """Write ``view{i}.png`` and return (names, cameras [(R, t)], faces, textures)."""
+def render_scene(folder, n_views: int = 4, tex: int = 256, azimuths: tuple[float, float] = (25.0, 65.0)):
+    """Write ``view{i}.png``; return (names, cameras [(R, t)], faces). Centres: :func:`camera_centers`."""
     faces = box_faces()
     textures = [texture(tex, 10 + k) for k in range(len(faces))]
     src = np.array([[-0.5, -0.5], [tex - 0.5, -0.5], [tex - 0.5, tex - 0.5], [-0.5, tex - 0.5]], np.float32)
     names, cams = [], []
-    for i, c in enumerate(camera_centers(n_views)):
+    for i, c in enumerate(camera_centers(n_views, azimuths)):
         R, t = look_at(c)
         img = np.full((H, W), 40, np.uint8)
         for (corners, _), texture_img in zip(faces, textures, strict=True):
@@ -359,6 +360,74 @@ def test_mapping_recovers_box_cameras(tmp_path):
     assert _umeyama_residual(est, true) < 0.02
 
 
+def low_parallax_box(tmp_path):
+    """Four box views 1 degree apart on their orbit (3 in all), their cameras and exact matches:
+    (images folder, names, cameras, ``gt(name0, name1) -> (kp0, kp1, confidence)``)."""
+    images = tmp_path / "images"
+    images.mkdir()
+    names, cams, faces = render_scene(images, n_views=4, azimuths=(40.0, 43.0))
+    truth = {(names[i], names[j]): ground_truth_matches(cams, faces, i, j)
+             for i in range(4) for j in range(i + 1, 4)}
+
+    def gt(a, b):
+        kp0, kp1 = truth[(a, b)]
+        return kp0, kp1, np.ones(len(kp0), np.float32)
+
+    return images, names, cams, gt
+
+
+def test_low_parallax_maps_only_with_the_retry_from_a_lower_initial_angle(tmp_path):
+    """The low-parallax box views: no pair reaches the 4 degrees of COLMAP's last initialisation, so
+    the mapping registers nothing; the retry from 4 degrees (relaxed to 2 and 1 by the mapper)
+    registers all four with the right cameras and focal length."""
+    images, names, cams, gt = low_parallax_box(tmp_path)
+    pairs = make_pairs(names, "exhaustive")
+    summaries, timings = {}, {}
+    for retry in (None, 4.0):
+        out = tmp_path / f"out-{retry}"
+        match_pairs(pairs, gt, out / "matches", "gt", progress=False)
+        timings[retry] = {}
+        _, verified, summaries[retry] = reconstruct_from_cache(
+            pairs, images, out, "gt", camera_mode="single", max_error=1.0, retry_init_angle=retry,
+            timings=timings[retry],
+        )
+        assert verified == 6
+    assert summaries[None].num_registered == 0 and "mapping_retry" not in timings[None]
+    retried = summaries[4.0]
+    assert retried.num_registered == 4 and retried.init_min_tri_angle == 4.0
+    assert "mapping_retry" in timings[4.0]
+    rec = import_pycolmap().Reconstruction(str(retried.path))
+    est = np.array([rec.find_image_with_name(n).projection_center() for n in names])
+    assert _umeyama_residual(est, np.array([-R.T @ t for R, t in cams])) < 0.02
+    assert abs(next(iter(rec.cameras.values())).focal_length - FOCAL) < 0.02 * FOCAL
+
+
+def test_reconstruct_retries_a_low_parallax_mapping_and_says_so(tmp_path, capsys):
+    """``affineformer reconstruct --merge`` on cached exact matches of the low-parallax box views: the
+    default retry maps them (exit 0, and it says the first mapping failed); ``--retry-init-angle 0``
+    fails with a one-line error and exit 1."""
+    from affineformer import cli
+    from affineformer.commands.reconstruct import matcher_settings, settle_options
+
+    images, names, _, gt = low_parallax_box(tmp_path)
+    for extra, code in (([], 0), (["--retry-init-angle", "0"], 1)):
+        out = tmp_path / f"out{len(extra)}"
+        argv = ["reconstruct", str(images), str(out), "--merge", "--camera-mode", "single", "--quiet",
+                "--refine-tracks", "0", *extra]
+        args = cli.build_parser().parse_args(argv)
+        settle_options(args)  # as run() does before it keys the cache
+        pairs = make_pairs(names, "exhaustive")
+        match_pairs(pairs, gt, out / "matches", matcher_settings(args), progress=False)
+        assert cli.main(argv) == code
+        captured = capsys.readouterr()
+        if code == 0:
+            assert "first mapping registered nothing" in captured.out
+            assert "registered 4/4 images" in captured.out
+        else:
+            assert captured.err.strip().splitlines()[-1] == (
+                "reconstruction failed: COLMAP could not register any image pair")
+
+
 def test_match_cache_key_follows_the_weights_file(tmp_path):
     """New weights, or new inference defaults written into a file, never reuse cached matches."""
     import argparse
@@ -468,6 +537,16 @@ def test_reconstruct_defaults_of_rounds_3_to_9():
     ns = cli.build_parser().parse_args(["reconstruct", "a", "b", "--no-extend-tracks", "--extend-views", "3"])
     with pytest.raises(UserError, match="--extend-views"):
         settle_options(ns)
+    # low parallax: a mapping that registers nothing is retried from a 4 degree initial angle; 0 is
+    # off, and COLMAP's own 16 degrees or more would retry what just failed
+    from affineformer.commands.reconstruct import RETRY_INIT_ANGLE
+
+    assert RETRY_INIT_ANGLE == 4.0 and args.retry_init_angle == RETRY_INIT_ANGLE
+    settle_options(cli.build_parser().parse_args(["reconstruct", "a", "b", "--retry-init-angle", "0"]))
+    for bad in ("-1", "16"):
+        ns = cli.build_parser().parse_args(["reconstruct", "a", "b", "--retry-init-angle", bad])
+        with pytest.raises(UserError, match="--retry-init-angle"):
+            settle_options(ns)
 
 
 def _max_observation_error(model_dir) -> float:

@@ -44,6 +44,11 @@ REFINE_TRACKS = 1
 #: (0: every covisible view); docs/design.md "SfM defaults", round 9: pooled AUC@5 97.8 -> 97.7 on six
 #: validation sequences in 41 % less time end to end; round 10 kept it (every view +0.21 on ten).
 EXTEND_VIEWS = 4
+#: where the mapping registers nothing, map once more with the initial pair's triangulation-angle
+#: bound started at this many degrees instead of COLMAP's 16 (the mapper halves it to 2 and 1);
+#: docs/design.md "SfM defaults", low parallax: room-779 (about 2 degrees between the frames of a pair)
+#: registers nothing at COLMAP's last 4 degrees, and all 40 with this retry (AUC@5 98.8, SIFT 92.2).
+RETRY_INIT_ANGLE = 4.0
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -96,6 +101,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="COLMAP's pixel error bound for geometric verification, triangulation and the mapper's "
         f"outlier filter (absolute pose: 3x; default {MAX_ERROR:g}, chosen on validation sequences, "
         "docs/design.md 'SfM defaults'; COLMAP's own is 4)",
+    )
+    p.add_argument(
+        "--retry-init-angle", type=float, default=RETRY_INIT_ANGLE, metavar="DEG",
+        help="if the mapping registers no image (low parallax: no initial pair reaches COLMAP's 16, 8 or 4 "
+        "degrees of triangulation angle), map once more with the initial pair's bound started at DEG; the "
+        f"mapper halves it twice (default {RETRY_INIT_ANGLE:g}: 4, 2, 1; 0: no retry)",
     )
     add_matcher_arguments(
         p, MIN_CONFIDENCE, ", chosen on validation sequences, docs/design.md 'SfM defaults'; applied to the "
@@ -190,6 +201,13 @@ def settle_options(args: argparse.Namespace) -> None:
         raise UserError(f"--keypoint-stride must be at least 1, got {args.keypoint_stride}")
     if args.min_matches < 1:
         raise UserError(f"--min-matches must be at least 1, got {args.min_matches}")
+    from ..sfm.database import COLMAP_INIT_MIN_TRI_ANGLE
+
+    if not 0.0 <= args.retry_init_angle < COLMAP_INIT_MIN_TRI_ANGLE:
+        raise UserError(
+            f"--retry-init-angle must be at least 0 and below COLMAP's {COLMAP_INIT_MIN_TRI_ANGLE:g} "
+            f"degrees, got {args.retry_init_angle:g}"
+        )
     if not args.global_ba_growth > 1.0:
         raise UserError(f"--global-ba-growth must be above 1, got {args.global_ba_growth}")
 
@@ -256,6 +274,7 @@ def run(args: argparse.Namespace) -> int:
             lattices=lattices,
             coarse_tracks=args.coarse_tracks,
             global_ba_growth=args.global_ba_growth,
+            retry_init_angle=args.retry_init_angle or None,
         )
     if args.export_hloc is not None:
         from ..sfm.hloc_io import write_hloc
@@ -270,8 +289,15 @@ def run(args: argparse.Namespace) -> int:
     )
     if summary.num_registered == 0:
         write_timings(output, timings)
-        print("reconstruction failed: COLMAP could not register any image pair", file=sys.stderr)
+        angle = args.retry_init_angle
+        retried = f" (also from a {angle:g} degree initial angle)" if angle else ""
+        print(f"reconstruction failed: COLMAP could not register any image pair{retried}", file=sys.stderr)
         return 1
+    if "mapping_retry" in timings:
+        print(
+            f"the first mapping registered nothing (low parallax?); mapped again with the initial pair's "
+            f"triangulation angle from {summary.init_min_tri_angle:g} degrees (--retry-init-angle)"
+        )
     print(f"{summary}; model in {summary.path}")
     if args.refine_tracks > 0:
         clock = StageClock(timings)

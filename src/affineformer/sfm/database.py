@@ -25,6 +25,9 @@ CAMERA_MODES = ("auto", "single", "per_image", "per_folder")
 #: COLMAP's growth factor between two global bundle adjustments of the incremental mapper (frames and
 #: points): :func:`mapping_options` keeps COLMAP's own unless told otherwise.
 COLMAP_GLOBAL_BA_GROWTH = 1.1
+#: COLMAP's bound on the median triangulation angle of the initial image pair, in degrees (relaxed by
+#: the mapper itself to 8 and 4 when no pair meets it).
+COLMAP_INIT_MIN_TRI_ANGLE = 16.0
 
 
 def import_pycolmap() -> Any:
@@ -55,6 +58,8 @@ class ReconstructionSummary:
     mean_reprojection_error: float
     num_models: int
     path: Path | None
+    #: the initial pair's triangulation-angle bound (degrees) of the mapping that gave this model
+    init_min_tri_angle: float = COLMAP_INIT_MIN_TRI_ANGLE
 
     def __str__(self) -> str:
         return (
@@ -130,14 +135,20 @@ def verify_matches(
         db.close()
 
 
-def mapping_options(max_error: float = 4.0, global_ba_growth: float = COLMAP_GLOBAL_BA_GROWTH):
+def mapping_options(
+    max_error: float = 4.0,
+    global_ba_growth: float = COLMAP_GLOBAL_BA_GROWTH,
+    init_min_tri_angle: float = COLMAP_INIT_MIN_TRI_ANGLE,
+):
     """pycolmap's incremental-pipeline options, seeded, with one pixel error bound ``max_error`` for
     what COLMAP gives 4 px by default (its SIFT-tuned value): the two-view initialisation, the
     triangulation's merging and completion of tracks and the mapper's outlier filter; absolute pose
     registration gets 3x, as COLMAP's defaults have it (12 px against 4). ``global_ba_growth``: the
     mapper runs a global bundle adjustment whenever the model has grown by this factor in registered
     frames or in 3D points since the last one (COLMAP's ``ba_global_frames_ratio`` and
-    ``ba_global_points_ratio``, both 1.1 by default); a larger factor runs fewer of them."""
+    ``ba_global_points_ratio``, both 1.1 by default); a larger factor runs fewer of them.
+    ``init_min_tri_angle``: the median triangulation angle (degrees) the initial image pair needs;
+    COLMAP halves it twice when no pair meets it (16, 8, 4 by default)."""
     pycolmap = import_pycolmap()
     options = pycolmap.IncrementalPipelineOptions()
     options.random_seed = 0
@@ -150,6 +161,7 @@ def mapping_options(max_error: float = 4.0, global_ba_growth: float = COLMAP_GLO
     options.triangulation.merge_max_reproj_error = e
     options.triangulation.complete_max_reproj_error = e
     options.ba_global_frames_ratio = options.ba_global_points_ratio = float(global_ba_growth)
+    options.mapper.init_min_tri_angle = float(init_min_tri_angle)
     return options
 
 
@@ -161,12 +173,13 @@ def run_mapping(
     num_threads: int = -1,
     max_error: float = 4.0,
     global_ba_growth: float = COLMAP_GLOBAL_BA_GROWTH,
+    init_min_tri_angle: float = COLMAP_INIT_MIN_TRI_ANGLE,
 ) -> ReconstructionSummary:
     """Incremental mapping; models are written to ``output_dir/0``, ``1``, ... (largest first).
 
     ``min_model_size`` defaults to ``min(10, number of images)`` so that small scenes still count.
-    ``num_threads``: COLMAP's threads (-1: all). ``max_error``, ``global_ba_growth``: see
-    :func:`mapping_options`.
+    ``num_threads``: COLMAP's threads (-1: all). ``max_error``, ``global_ba_growth``,
+    ``init_min_tri_angle``: see :func:`mapping_options`.
     """
     pycolmap = import_pycolmap()
     database_path, output_dir = Path(database_path), Path(output_dir)
@@ -175,7 +188,7 @@ def run_mapping(
         num_images = int(db.num_images())
     finally:
         db.close()
-    options = mapping_options(max_error, global_ba_growth)
+    options = mapping_options(max_error, global_ba_growth, init_min_tri_angle)
     options.min_model_size = int(min_model_size or max(2, min(10, num_images)))
     options.num_threads = int(num_threads)
 
@@ -197,7 +210,7 @@ def run_mapping(
         shutil.rmtree(work, ignore_errors=True)
 
     if not ranked:
-        return ReconstructionSummary(num_images, 0, 0, float("nan"), 0, None)
+        return ReconstructionSummary(num_images, 0, 0, float("nan"), 0, None, float(init_min_tri_angle))
     best = ranked[0]
     return ReconstructionSummary(
         num_images=num_images,
@@ -206,4 +219,5 @@ def run_mapping(
         mean_reprojection_error=float(best.compute_mean_reprojection_error()),
         num_models=len(ranked),
         path=output_dir / "0",
+        init_min_tri_angle=float(init_min_tri_angle),
     )

@@ -134,6 +134,7 @@ def reconstruct_from_cache(
     lattices: dict | None = None,
     coarse_tracks: bool = False,
     global_ba_growth: float | None = None,
+    retry_init_angle: float | None = None,
 ) -> tuple[MergedMatches, int, ReconstructionSummary]:
     """Merge the cached pairs with at least ``min_matches`` matches of confidence ``min_confidence``
     or more, write and verify the database, map.
@@ -145,8 +146,12 @@ def reconstruct_from_cache(
     (:func:`~affineformer.sfm.merge.snap_pairs`, the coarse tracks of Detector-Free SfM).
     ``num_threads``: threads of COLMAP's verification and mapping (-1: all). ``max_error``: COLMAP's
     pixel error bound in both (:func:`~affineformer.sfm.database.mapping_options`). ``global_ba_growth``:
-    the mapper's growth factor between global bundle adjustments (None: COLMAP's). ``timings``: if given,
-    receives the seconds of each stage (``merge``, ``database``, ``verification``, ``mapping``).
+    the mapper's growth factor between global bundle adjustments (None: COLMAP's). ``retry_init_angle``:
+    if the mapping registers nothing, map once more with the initial pair's triangulation-angle bound
+    started at this many degrees instead of COLMAP's 16 (the mapper halves it twice; for footage of
+    low parallax, where no pair reaches COLMAP's last 4 degrees; None: no retry). ``timings``: if
+    given, receives the seconds of each stage (``merge``, ``database``, ``verification``, ``mapping``,
+    ``mapping_retry`` when it ran).
 
     Returns:
         (MergedMatches, number of verified pairs, ReconstructionSummary).
@@ -184,11 +189,19 @@ def reconstruct_from_cache(
     clock.lap("database")
     verified = verify_matches(database, max_error=max_error, min_inliers=min_matches, num_threads=num_threads)
     clock.lap("verification")
+    growth = COLMAP_GLOBAL_BA_GROWTH if global_ba_growth is None else global_ba_growth
     summary = run_mapping(
         database, image_dir, output_dir / "sparse", num_threads=num_threads, max_error=max_error,
-        global_ba_growth=COLMAP_GLOBAL_BA_GROWTH if global_ba_growth is None else global_ba_growth,
+        global_ba_growth=growth,
     )
     clock.lap("mapping")
+    if summary.num_registered == 0 and retry_init_angle is not None:
+        logger.info("the mapping registered nothing: again from a %g degree initial bound", retry_init_angle)
+        summary = run_mapping(
+            database, image_dir, output_dir / "sparse", num_threads=num_threads, max_error=max_error,
+            global_ba_growth=growth, init_min_tri_angle=retry_init_angle,
+        )
+        clock.lap("mapping_retry")
     return merged, verified, summary
 
 
