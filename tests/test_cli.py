@@ -163,6 +163,9 @@ def test_reconstruct_bad_input(tmp_path, capsys):
     assert_one_line_error(capsys, "--extend-views")
     assert main(["reconstruct", str(tmp_path / "imgs"), str(tmp_path / "out"), "--extend-views", "-1"]) == 2
     assert_one_line_error(capsys, "--extend-views")
+    argv = ["reconstruct", str(tmp_path / "imgs"), str(tmp_path / "out"), "--retry-init-angle", "16"]
+    assert main(argv) == 2
+    assert_one_line_error(capsys, "--retry-init-angle")
     assert main(["reconstruct", str(tmp_path / "imgs"), str(tmp_path / "out"), "--refine-passes", "-1"]) == 2
     assert_one_line_error(capsys, "--refine-passes")
     argv = ["reconstruct", str(tmp_path / "imgs"), str(tmp_path / "out"), "--refine-tracks", "0",
@@ -250,7 +253,7 @@ def test_reconstruct_shards_resume_and_database(tmp_path, capsys):
     assert all(g <= e for g, e in zip(got, expected, strict=True)) and sum(got) > 0
     # the options that act after matching map again without matching again (README "Reconstruction")
     after = ["--global-ba-growth", "1.5", "--no-extend-tracks", "--quantum", "2", "--max-error", "2",
-             "--refine-passes", "2"]
+             "--refine-passes", "2", "--retry-init-angle", "2"]
     capsys.readouterr()
     assert main([*common, *after]) in (0, 1)
     assert "matched 0 pair(s), 3 already cached" in capsys.readouterr().out
