@@ -77,6 +77,10 @@ ROUNDS: dict[int, dict[str, tuple[list[str], str]]] = {
     10: {  # re-judges round 9's choice on more sequences (docs/design.md "SfM defaults", round 10)
         "extend-views-0": (["--extend-views", "0"], "revert"),
     },
+    11: {  # a final filter of the refined tracks; at most one is adopted (the higher AUC@5; ties: the looser)
+        "final-max-error-0.75": (["--final-max-error", "0.75"], "accuracy"),
+        "final-max-error-0.5": (["--final-max-error", "0.5"], "accuracy"),
+    },
 }
 
 
@@ -101,6 +105,9 @@ AFTER_MATCHING = after_matching()
 #: matches map to the same model) instead of mapping again.
 AFTER_MAPPING = {"--refine-tracks", "--extend-tracks", "--no-extend-tracks", "--extend-views",
                  "--refine-passes"}
+#: reconstruct options that act on the final model alone: with ``--from-final`` a run differing from the
+#: defaults only in these applies them to a copy of the defaults' final model of an earlier run.
+AFTER_REFINEMENT = {"--final-max-error"}
 MIN_GAIN = 1.0        # accuracy: pooled AUC@5 at least this much higher
 SPEED_SLACK = 0.5     # speed: pooled AUC@5 at most this much lower
 MIN_SAVING = 0.10     # speed: end-to-end time at least this share lower
@@ -220,6 +227,71 @@ def refine_variant(seq, mapped: tuple[Path, dict, float], work: Path, options: l
     return poses, stats, seconds0 + refined
 
 
+def final_variant(seq, source: Path, work: Path, options: list[str], pairs: str = PAIRS
+                  ) -> tuple[dict, dict, float]:
+    """What ``reconstruct`` with ``options`` (differing from the defaults only in
+    :data:`AFTER_REFINEMENT`) computes, from the defaults' final model of an earlier run in ``source``
+    (``source/sparse/0``; its ``result.json`` or ``timings.json`` gives its seconds): a copy in
+    ``work``, the final filter and bundle adjustment. Returns (poses, stats, end-to-end seconds)."""
+    import time
+
+    from affineformer.cli import build_parser
+    from affineformer.commands.reconstruct import colmap_log, settle_options
+    from affineformer.evaluation import sfm
+    from affineformer.sfm.database import import_pycolmap
+    from affineformer.sfm.refine import filter_and_adjust
+
+    if work.exists():
+        shutil.rmtree(work)
+    work.mkdir(parents=True)
+    seconds0, stats0 = source_seconds(source)
+    if not (source / "sparse" / "0").is_dir():  # nothing registered: nothing to filter
+        return {}, stats0, seconds0
+    args = build_parser().parse_args([*sfm.reconstruct_argv(seq, work, pairs), *options])
+    settle_options(args)
+    rec = import_pycolmap().Reconstruction(str(source / "sparse" / "0"))
+    t = time.perf_counter()
+    if args.final_max_error:
+        with colmap_log(verbose=False):
+            filter_and_adjust(rec, args.final_max_error)
+    seconds = time.perf_counter() - t
+    (work / "sparse" / "0").mkdir(parents=True)
+    rec.write(str(work / "sparse" / "0"))
+    poses, stats = sfm.reconstruction_poses(rec)
+    stats.update({k: v for k, v in stats0.items() if k.startswith("seconds_")}, seconds_final_filter=seconds)
+    return poses, stats, seconds0 + seconds
+
+
+def source_seconds(source: Path) -> tuple[float, dict]:
+    """End-to-end seconds and stats of an earlier run's folder: a validation run's ``result.json``, or a
+    ``reconstruct`` output's ``timings.json`` (its stages' sum)."""
+    if (source / "result.json").is_file():
+        doc = json.loads((source / "result.json").read_text())
+        return float(doc["seconds"]), dict(doc["stats"])
+    timings = json.loads((source / "timings.json").read_text())
+    return float(sum(timings.values())), {f"seconds_{k}": float(v) for k, v in timings.items()}
+
+
+def final_sources(spec: str, seqs) -> dict[str, Path]:
+    """``--from-final``: sequence name -> the folder of its defaults' final model, from "DIR,..." (each
+    ``DIR/<sequence>/defaults``, the first that has it) and "NAME=DIR" (a ``reconstruct`` output)."""
+    dirs, named = [], {}
+    for item in spec.split(","):
+        name, eq, folder = item.partition("=")
+        if eq:
+            named[name] = Path(folder)
+        else:
+            dirs.append(Path(name))
+    out = {}
+    for seq in seqs:
+        found = named.get(seq.name) or next((d / seq.name / "defaults" for d in dirs
+                                             if (d / seq.name / "defaults" / "result.json").is_file()), None)
+        if found is None:
+            raise SystemExit(f"error: no final model of {seq.name} in --from-final")
+        out[seq.name] = found
+    return out
+
+
 def sequence_list(spec: str, seed: int) -> list[tuple[str, int]]:
     """``"room,street:785"`` -> ``[("room", seed), ("street", 785)]``."""
     out = []
@@ -265,6 +337,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--pool", default=None, metavar="DIR,...",
                     help="run nothing: pool the --output folders of earlier runs over parts of --sequences "
                     "(the sequences one of them completed) and judge the round on those")
+    ap.add_argument("--from-final", default=None, metavar="DIR,...|NAME=DIR",
+                    help="run nothing but the final-model candidates (AFTER_REFINEMENT): the defaults are "
+                    "the final models of earlier runs (DIR/<sequence>/defaults, or NAME=DIR: a reconstruct "
+                    "output)")
     ap.add_argument("--round", type=int, default=max(ROUNDS), choices=sorted(ROUNDS),
                     help="the candidates of this round of the rule (default: the latest)")
     args = ap.parse_args(argv)
@@ -286,6 +362,8 @@ def main(argv: list[str] | None = None) -> int:
                       args, None)
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
+    if args.from_final is not None:
+        return from_final(seqs, final_sources(args.from_final, seqs), candidates, args, out)
     common = ["--weights", args.weights]
     variants = {"defaults": []} | {name: opts for name, (opts, _) in candidates.items()}
     results: dict = {name: {} for name in variants}
@@ -312,6 +390,31 @@ def main(argv: list[str] | None = None) -> int:
             poses, stats = sfm.run_colmap_sift(seq, out / seq.name, "sequential:5")
             seconds = sum(v for k, v in stats.items() if k.startswith("seconds_"))
             results.setdefault("colmap-sift", {})[seq.name] = (poses, stats, seconds)
+    return report({name: pooled(seqs, res) for name, res in results.items()}, seqs, candidates, args, out)
+
+
+def from_final(seqs, sources: dict[str, Path], candidates: dict, args, out: Path) -> int:
+    """The ``--from-final`` run: each sequence's defaults (the earlier final model) and every candidate
+    (:func:`final_variant`) into ``out/<sequence>/<variant>/result.json``, then the report."""
+    from affineformer.evaluation import sfm
+
+    for name, (opts, _) in candidates.items():
+        if matching_options(opts, AFTER_REFINEMENT) != ():
+            raise SystemExit(f"error: {name} acts before the final model; --from-final cannot run it")
+    results: dict = {"defaults": {}} | {name: {} for name in candidates}
+    for seq in seqs:
+        source = sources[seq.name]
+        model = source / "sparse" / "0"
+        poses, stats = sfm.reconstruction_poses(model) if model.is_dir() else ({}, {})
+        seconds, stats0 = source_seconds(source)
+        results["defaults"][seq.name] = (poses, {**stats, **stats0}, seconds)
+        (out / seq.name / "defaults").mkdir(parents=True, exist_ok=True)
+        save_result(out / seq.name / "defaults", results["defaults"][seq.name])
+        for name, (opts, _) in candidates.items():
+            results[name][seq.name] = final_variant(seq, source, out / seq.name / name, opts)
+            save_result(out / seq.name / name, results[name][seq.name])
+        aucs = {n: pooled([seq], {seq.name: r[seq.name]})["auc@5"] for n, r in results.items()}
+        print(f"{seq.name}: " + ", ".join(f"{n} {a:.2f}" for n, a in aucs.items()), flush=True)
     return report({name: pooled(seqs, res) for name, res in results.items()}, seqs, candidates, args, out)
 
 

@@ -253,10 +253,11 @@ def test_reconstruct_shards_resume_and_database(tmp_path, capsys):
     assert all(g <= e for g, e in zip(got, expected, strict=True)) and sum(got) > 0
     # the options that act after matching map again without matching again (README "Reconstruction")
     after = ["--global-ba-growth", "1.5", "--no-extend-tracks", "--quantum", "2", "--max-error", "2",
-             "--refine-passes", "2", "--retry-init-angle", "2"]
+             "--refine-passes", "2", "--retry-init-angle", "2", "--final-max-error", "1.5"]
     capsys.readouterr()
     assert main([*common, *after]) in (0, 1)
-    assert "matched 0 pair(s), 3 already cached" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "matched 0 pair(s), 3 already cached" in printed
 
 
 def test_prewarp_option(tmp_path, images, capsys):

@@ -360,6 +360,49 @@ def test_mapping_recovers_box_cameras(tmp_path):
     assert _umeyama_residual(est, true) < 0.02
 
 
+def test_filter_and_adjust_removes_exactly_the_observations_beyond_the_bound(tmp_path):
+    """``sfm.refine.filter_and_adjust`` on the box model: it removes every observation reprojected
+    farther than the bound (and the rest of any point left with one), nothing else, and the bundle
+    adjustment after it leaves no observation much beyond the bound."""
+    from affineformer.sfm.refine import filter_and_adjust
+
+    images = tmp_path / "images"
+    images.mkdir()
+    names, cams, faces = render_scene(images, n_views=4)
+    truth = {(names[i], names[j]): ground_truth_matches(cams, faces, i, j)
+             for i in range(4) for j in range(i + 1, 4)}
+
+    def gt(a, b):
+        kp0, kp1 = truth[(a, b)]
+        return kp0, kp1, np.ones(len(kp0), np.float32)
+
+    out = tmp_path / "out"
+    pairs = make_pairs(names, "exhaustive")
+    match_pairs(pairs, gt, out / "matches", "gt", progress=False)
+    _, _, summary = reconstruct_from_cache(pairs, images, out, "gt", camera_mode="single")
+    rec = import_pycolmap().Reconstruction(str(summary.path))
+
+    def errors(point) -> np.ndarray:
+        out = []
+        for el in point.track.elements:
+            image = rec.images[el.image_id]
+            uv = rec.cameras[image.camera_id].img_from_cam(image.cam_from_world() * point.xyz)
+            out.append(np.linalg.norm(uv - image.points2D[el.point2D_idx].xy))
+        return np.array(out)
+
+    bound = 0.25  # the exact matches carry 0.15 px of noise per axis: some observations lie beyond
+    expected = 0
+    for point in rec.points3D.values():
+        err = errors(point)
+        kept = int((err <= bound).sum())
+        expected += len(err) - kept if kept >= 2 else len(err)
+    assert expected > 0
+    total = sum(p.track.length() for p in rec.points3D.values())
+    assert filter_and_adjust(rec, bound) == expected
+    assert sum(p.track.length() for p in rec.points3D.values()) == total - expected
+    assert max(errors(p).max() for p in rec.points3D.values()) < bound + 0.1
+
+
 def low_parallax_box(tmp_path):
     """Four box views 1 degree apart on their orbit (3 in all), their cameras and exact matches:
     (images folder, names, cameras, ``gt(name0, name1) -> (kp0, kp1, confidence)``)."""
@@ -489,7 +532,7 @@ def test_reconstruct_has_its_own_confidence_floor():
     assert parser.parse_args(["match", "a.png", "b.png", "-o", "m.npz"]).min_confidence == 0.0
 
 
-def test_reconstruct_defaults_of_rounds_3_to_9():
+def test_reconstruct_defaults_of_the_sfm_rounds():
     """docs/design.md "SfM defaults", rounds 3-7: ``reconstruct`` keeps every match (round 5's stride 2
     undone in round 7), hands COLMAP a 1 px error bound and refines the tracks once, except with the
     ONNX backend, whose graph has no fine features to read (there it is off unless asked for, and
@@ -546,6 +589,16 @@ def test_reconstruct_defaults_of_rounds_3_to_9():
     for bad in ("-1", "16"):
         ns = cli.build_parser().parse_args(["reconstruct", "a", "b", "--retry-init-angle", bad])
         with pytest.raises(UserError, match="--retry-init-angle"):
+            settle_options(ns)
+    # round 11: the final filter of the refined tracks; it needs the refinement and a bound within
+    # --max-error
+    from affineformer.commands.reconstruct import FINAL_MAX_ERROR
+
+    assert FINAL_MAX_ERROR == 0.0 and args.final_max_error == FINAL_MAX_ERROR
+    for bad in (["--final-max-error", "1.5"], ["--final-max-error", "-0.5"],
+                ["--final-max-error", "0.5", "--refine-tracks", "0"]):
+        ns = cli.build_parser().parse_args(["reconstruct", "a", "b", *bad])
+        with pytest.raises(UserError, match="--final-max-error"):
             settle_options(ns)
 
 

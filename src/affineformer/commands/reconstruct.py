@@ -49,6 +49,9 @@ EXTEND_VIEWS = 4
 #: docs/design.md "SfM defaults", low parallax: room-779 (about 2 degrees between the frames of a pair)
 #: registers nothing at COLMAP's last 4 degrees, and all 40 with this retry (AUC@5 98.8, SIFT 92.2).
 RETRY_INIT_ANGLE = 4.0
+#: after the track refinement and extension, filter the observations at this bound (px) and bundle-adjust
+#: once more (``sfm.refine.filter_and_adjust``); 0: off (docs/design.md "SfM defaults", round 11).
+FINAL_MAX_ERROR = 0.0
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -148,6 +151,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "round 9)",
     )
     p.add_argument(
+        "--final-max-error", type=float, default=FINAL_MAX_ERROR, metavar="PX",
+        help="after the track refinement (and extension), every 3D point loses its observations reprojected "
+        "farther than PX, then bundle adjustment once more (0: off; default "
+        f"{FINAL_MAX_ERROR:g}, docs/design.md 'SfM defaults' round 11; needs --refine-tracks)",
+    )
+    p.add_argument(
         "--refine-passes", type=int, default=0, metavar="N",
         help="passes of the refiner per observation in the track refinement and extension (default 0: the "
         "weights' own number of refinement passes, as in matching); fewer is faster",
@@ -191,6 +200,11 @@ def settle_options(args: argparse.Namespace) -> None:
         raise UserError("--refine-passes sets the track refinement's passes: give --refine-tracks 1 or more")
     if args.extend_tracks and args.refine_tracks < 1:
         raise UserError("--extend-tracks needs the track refinement (--refine-tracks 1 or more)")
+    if not 0.0 <= args.final_max_error <= args.max_error:
+        raise UserError(f"--final-max-error must be between 0 and --max-error ({args.max_error:g}), got "
+                        f"{args.final_max_error:g}")
+    if args.final_max_error and args.refine_tracks < 1:
+        raise UserError("--final-max-error filters the refined tracks: give --refine-tracks 1 or more")
     if args.coarse_tracks and args.refine_tracks < 1:
         raise UserError("--coarse-tracks needs the track refinement (--refine-tracks 1 or more)")
     if args.quantum <= 0:
@@ -349,7 +363,7 @@ def refine_model(args: argparse.Namespace, images, model_path, match_fn=None, ma
 
     from ..io import unique_temp_path
     from ..sfm.database import import_pycolmap
-    from ..sfm.refine import MAX_SHIFT_PX, refine_reconstruction
+    from ..sfm.refine import MAX_SHIFT_PX, filter_and_adjust, refine_reconstruction
     from .match import build_matcher
 
     pycolmap = import_pycolmap()
@@ -362,6 +376,11 @@ def refine_model(args: argparse.Namespace, images, model_path, match_fn=None, ma
         max_error=args.max_error if loose or args.extend_tracks else None, extend=args.extend_tracks,
         extend_views=args.extend_views or None, passes=args.refine_passes or None,
     )
+    final = ""
+    if args.final_max_error:
+        removed = filter_and_adjust(rec, args.final_max_error, report=pycolmap.logging.minloglevel <= 0)
+        final = (f"; {removed} observations off by more than {args.final_max_error:g} px removed, mean "
+                 f"reprojection error {rec.compute_mean_reprojection_error():.3f} px")
     tmp = unique_temp_path(model_path)
     tmp.mkdir()
     try:
@@ -378,6 +397,7 @@ def refine_model(args: argparse.Namespace, images, model_path, match_fn=None, ma
         f"{stats.median_shift_px:.2f} px); mean reprojection error {stats.reprojection_before:.3f} -> "
         f"{stats.reprojection_after:.3f} px"
         + (f"; {stats.added} observations added by track extension" if args.extend_tracks else "")
+        + final
     )
 
 

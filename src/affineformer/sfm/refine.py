@@ -133,6 +133,21 @@ def track_table(rec) -> dict[int, list[tuple[int, int]]]:
     return tracks
 
 
+def filter_and_adjust(rec, max_error: float, report: bool = False) -> int:
+    """COLMAP's outlier filter at ``max_error`` pixels (every 3D point loses its observations
+    reprojected farther, and points left with fewer than two or a triangulation angle below
+    :data:`FILTER_MIN_TRI_ANGLE` go), then a bundle adjustment of ``rec`` (pycolmap Reconstruction,
+    in place; the solver's report printed when ``report``). Returns the observations removed."""
+    import pycolmap
+
+    before = sum(p.track.length() for p in rec.points3D.values())
+    pycolmap.ObservationManager(rec).filter_all_points3D(float(max_error), FILTER_MIN_TRI_ANGLE)
+    options = pycolmap.BundleAdjustmentOptions()
+    options.print_summary = report
+    pycolmap.bundle_adjustment(rec, options)
+    return before - sum(p.track.length() for p in rec.points3D.values())
+
+
 def refine_reconstruction(
     rec, matcher, image_dir, rounds: int = 1, max_shift: float = MAX_SHIFT_PX, max_error: float | None = None,
     extend: bool = False, extend_views: int | None = None, passes: int | None = None,
@@ -197,8 +212,7 @@ def refine_reconstruction(
         options.print_summary = report
         pycolmap.bundle_adjustment(rec, options)
         if max_error is not None:
-            pycolmap.ObservationManager(rec).filter_all_points3D(float(max_error), FILTER_MIN_TRI_ANGLE)
-            pycolmap.bundle_adjustment(rec, options)
+            filter_and_adjust(rec, max_error, report)
 
     before = float(rec.compute_mean_reprojection_error())
     shifts: list[float] = []
