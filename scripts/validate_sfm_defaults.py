@@ -81,6 +81,9 @@ ROUNDS: dict[int, dict[str, tuple[list[str], str]]] = {
         "final-max-error-0.75": (["--final-max-error", "0.75"], "accuracy"),
         "final-max-error-0.5": (["--final-max-error", "0.5"], "accuracy"),
     },
+    12: {  # round 11's better candidate on four new sequences, as a nearly free one
+        "final-max-error-0.5": (["--final-max-error", "0.5"], "free"),
+    },
 }
 
 
@@ -112,6 +115,8 @@ MIN_GAIN = 1.0        # accuracy: pooled AUC@5 at least this much higher
 SPEED_SLACK = 0.5     # speed: pooled AUC@5 at most this much lower
 MIN_SAVING = 0.10     # speed: end-to-end time at least this share lower
 REVERT_GAIN = 0.3     # revert (round 10): a speed choice is undone if it costs at least this much AUC@5
+FREE_GAIN = 0.3       # free (round 12): pooled AUC@5 at least this much higher ...
+FREE_TIME = 0.05      # ... at most this share more time end to end
 
 
 def matching_options(options: list[str], after: set[str] = AFTER_MATCHING) -> tuple[str, ...]:
@@ -141,6 +146,9 @@ def verdict(base: dict, cand: dict, kind: str) -> tuple[bool, str]:
         ok, need = fast, f"AUC@5 >= -{SPEED_SLACK:g} and time >= {MIN_SAVING:.0%} lower"
     elif kind == "revert":  # undoes an earlier speed choice at any time, if that cost enough AUC@5
         ok, need = gain >= REVERT_GAIN, f"AUC@5 >= +{REVERT_GAIN:g}"
+    elif kind == "free":  # a small gain that costs (almost) no time
+        ok = gain >= FREE_GAIN and cand["seconds"] <= (1.0 + FREE_TIME) * base["seconds"] + eps
+        need = f"AUC@5 >= +{FREE_GAIN:g} and time at most {FREE_TIME:.0%} higher"
     elif kind == "either":  # passes as an accuracy or as a speed candidate
         ok = accurate or fast
         need = f"AUC@5 >= +{MIN_GAIN:g}, or AUC@5 >= -{SPEED_SLACK:g} and time >= {MIN_SAVING:.0%} lower"

@@ -158,6 +158,14 @@ def test_sfm_defaults_rule(load_script):
     # "revert" (round 10): undoes a speed choice that cost at least 0.3 AUC@5, whatever the time
     assert script.verdict(base, {"auc@5": 50.3, "seconds": 400.0}, "revert")[0]
     assert not script.verdict(base, {"auc@5": 50.29, "seconds": 100.0}, "revert")[0]
+    # "free" (round 12): +0.3 AUC@5 at most 5 % more time
+    assert script.verdict(base, {"auc@5": 50.3, "seconds": 210.0}, "free")[0]
+    assert not script.verdict(base, {"auc@5": 50.29, "seconds": 100.0}, "free")[0]
+    assert not script.verdict(base, {"auc@5": 52.0, "seconds": 210.5}, "free")[0]
+    # round 11's candidates act on the final model alone: --from-final may run them, no others
+    assert all(script.matching_options(opts, script.AFTER_REFINEMENT) == ()
+               for opts, _ in script.ROUNDS[11].values())
+    assert script.matching_options(["--extend-views", "0"], script.AFTER_REFINEMENT) != ()
     with pytest.raises(ValueError):
         script.verdict(base, base, "other")
     assert script.matching_options(shipped_flags := ["--weights", "default", "--coarse-tracks",
