@@ -47,7 +47,7 @@ EXTEND_VIEWS = 4
 #: where the mapping registers nothing, map once more with the initial pair's triangulation-angle
 #: bound started at this many degrees instead of COLMAP's 16 (the mapper halves it to 2 and 1);
 #: docs/design.md "SfM defaults", low parallax: room-779 (about 2 degrees between the frames of a pair)
-#: registers nothing at COLMAP's last 4 degrees, and all 40 with this retry (AUC@5 98.8, SIFT 92.2).
+#: registers nothing at COLMAP's last 4 degrees, and all 40 with this retry (AUC@5 98.9, SIFT 92.2).
 RETRY_INIT_ANGLE = 4.0
 #: after the track refinement and extension, filter the observations at this bound (px) and bundle-adjust
 #: once more (``sfm.refine.filter_and_adjust``); 0: off (docs/design.md "SfM defaults", round 11).
