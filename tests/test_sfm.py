@@ -403,6 +403,43 @@ def test_filter_and_adjust_removes_exactly_the_observations_beyond_the_bound(tmp
     assert max(errors(p).max() for p in rec.points3D.values()) < bound + 0.1
 
 
+def test_known_camera_params_stay_fixed_through_mapping_and_adjustment(tmp_path):
+    """``camera_params`` (``reconstruct --camera-params``): the box's true SIMPLE_RADIAL intrinsics
+    come out of the mapping and a final filter exactly as given, with the right cameras; a focal
+    length 10 % short is kept too (so it is fixed, not a prior) and fits the views worse."""
+    from affineformer.sfm.refine import filter_and_adjust
+
+    images = tmp_path / "images"
+    images.mkdir()
+    names, cams, faces = render_scene(images, n_views=4)
+    truth = {(names[i], names[j]): ground_truth_matches(cams, faces, i, j)
+             for i in range(4) for j in range(i + 1, 4)}
+
+    def gt(a, b):
+        kp0, kp1 = truth[(a, b)]
+        return kp0, kp1, np.ones(len(kp0), np.float32)
+
+    pairs = make_pairs(names, "exhaustive")
+    centre = (K[0, 2] + COLMAP_OFFSET, K[1, 2] + COLMAP_OFFSET)  # COLMAP's pixels: W / 2, H / 2
+    errors = {}
+    for tag, params in (("true", (FOCAL, *centre, 0.0)), ("short", (0.9 * FOCAL, *centre, 0.0))):
+        out = tmp_path / tag
+        match_pairs(pairs, gt, out / "matches", "gt", progress=False)
+        _, _, summary = reconstruct_from_cache(
+            pairs, images, out, "gt", camera_mode="single", camera_params=params
+        )
+        assert summary.num_registered == 4
+        rec = import_pycolmap().Reconstruction(str(summary.path))
+        np.testing.assert_array_equal(next(iter(rec.cameras.values())).params, params)
+        filter_and_adjust(rec, 4.0, fixed_intrinsics=True)
+        np.testing.assert_array_equal(next(iter(rec.cameras.values())).params, params)
+        errors[tag] = rec.compute_mean_reprojection_error()
+        if tag == "true":
+            est = np.array([rec.find_image_with_name(n).projection_center() for n in names])
+            assert _umeyama_residual(est, np.array([-R.T @ t for R, t in cams])) < 0.02
+    assert errors["short"] > errors["true"]  # (the box barely constrains the focal length: 0.149 vs 0.135)
+
+
 def low_parallax_box(tmp_path):
     """Four box views 1 degree apart on their orbit (3 in all), their cameras and exact matches:
     (images folder, names, cameras, ``gt(name0, name1) -> (kp0, kp1, confidence)``)."""
@@ -469,6 +506,35 @@ def test_reconstruct_retries_a_low_parallax_mapping_and_says_so(tmp_path, capsys
         else:
             assert captured.err.strip().splitlines()[-1] == (
                 "reconstruction failed: COLMAP could not register any image pair")
+
+
+def test_reconstruct_camera_params_reach_the_model(tmp_path):
+    """``affineformer reconstruct --merge --camera-params F,CX,CY`` on cached exact matches of the box:
+    the model's shared camera is exactly the one given (radial term 0)."""
+    from affineformer import cli
+    from affineformer.commands.reconstruct import matcher_settings, settle_options
+
+    images = tmp_path / "images"
+    images.mkdir()
+    names, cams, faces = render_scene(images, n_views=4)
+    truth = {(names[i], names[j]): ground_truth_matches(cams, faces, i, j)
+             for i in range(4) for j in range(i + 1, 4)}
+    out = tmp_path / "out"
+    given = f"{FOCAL:g},{W / 2:g},{H / 2:g}"
+    argv = ["reconstruct", str(images), str(out), "--merge", "--camera-mode", "single", "--quiet",
+            "--refine-tracks", "0", "--camera-params", given]
+    args = cli.build_parser().parse_args(argv)
+    settle_options(args)
+
+    def gt(a, b):
+        kp0, kp1 = truth[(a, b)]
+        return kp0, kp1, np.ones(len(kp0), np.float32)
+
+    match_pairs(make_pairs(names, "exhaustive"), gt, out / "matches", matcher_settings(args), progress=False)
+    assert cli.main(argv) == 0
+    rec = import_pycolmap().Reconstruction(str(out / "sparse" / "0"))
+    assert rec.num_reg_images() == 4
+    np.testing.assert_array_equal(next(iter(rec.cameras.values())).params, [FOCAL, W / 2, H / 2, 0.0])
 
 
 def test_match_cache_key_follows_the_weights_file(tmp_path):
@@ -595,6 +661,12 @@ def test_reconstruct_defaults_of_the_sfm_rounds():
     from affineformer.commands.reconstruct import FINAL_MAX_ERROR
 
     assert FINAL_MAX_ERROR == 0.0 and args.final_max_error == FINAL_MAX_ERROR
+    assert args.camera_params is None  # estimated unless given; F,CX,CY means no distortion
+    given = cli.build_parser().parse_args(["reconstruct", "a", "b", "--camera-params", "500,320,240"])
+    assert given.camera_params == (500.0, 320.0, 240.0, 0.0)
+    for bad in ("500,320", "0,320,240", "a,b,c", "500,320,240,0,1"):
+        with pytest.raises(SystemExit):
+            cli.build_parser().parse_args(["reconstruct", "a", "b", "--camera-params", bad])
     for bad in (["--final-max-error", "1.5"], ["--final-max-error", "-0.5"],
                 ["--final-max-error", "0.5", "--refine-tracks", "0"]):
         ns = cli.build_parser().parse_args(["reconstruct", "a", "b", *bad])

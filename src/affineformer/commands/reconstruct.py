@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 
 EPILOG = """\
 examples:
@@ -83,6 +84,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         choices=("auto", "single", "per_image", "per_folder"),
         default="auto",
         help="how images share camera intrinsics (COLMAP's camera mode, default auto)",
+    )
+    p.add_argument(
+        "--camera-params", type=camera_params, default=None, metavar="F,CX,CY[,K]",
+        help="known intrinsics of every camera (COLMAP's SIMPLE_RADIAL: focal length, principal point in "
+        "COLMAP's pixels, where the image corner is 0 and a centred point is W/2,H/2, radial term, default "
+        "0), kept fixed by every bundle adjustment; default: estimated from COLMAP's prior or the EXIF",
     )
     p.add_argument(
         "--quantum",
@@ -167,6 +174,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar and no COLMAP log")
     p.set_defaults(func=run)
+
+
+def camera_params(text: str) -> tuple[float, float, float, float]:
+    """``--camera-params`` "F,CX,CY[,K]" -> (f, cx, cy, k); argparse reports a bad value in one line."""
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) not in (3, 4) or not all(map(math.isfinite, values)) or values[0] <= 0:
+        raise argparse.ArgumentTypeError(f"expected F,CX,CY or F,CX,CY,K with F > 0, got {text!r}")
+    return tuple(values + [0.0] * (4 - len(values)))
 
 
 def settle_options(args: argparse.Namespace) -> None:
@@ -289,6 +307,7 @@ def run(args: argparse.Namespace) -> int:
             coarse_tracks=args.coarse_tracks,
             global_ba_growth=args.global_ba_growth,
             retry_init_angle=args.retry_init_angle or None,
+            camera_params=getattr(args, "camera_params", None),
         )
     if args.export_hloc is not None:
         from ..sfm.hloc_io import write_hloc
@@ -370,15 +389,16 @@ def refine_model(args: argparse.Namespace, images, model_path, match_fn=None, ma
     matcher = getattr(match_fn, "matcher", None) or build_matcher(args)
     rec = pycolmap.Reconstruction(str(model_path))
     loose = map_error is not None and map_error > args.max_error
+    fixed = getattr(args, "camera_params", None) is not None  # known cameras stay as given
     stats = refine_reconstruction(
         rec, matcher, images, rounds=args.refine_tracks,
         max_shift=max(MAX_SHIFT_PX, map_error + args.max_error) if loose else MAX_SHIFT_PX,
         max_error=args.max_error if loose or args.extend_tracks else None, extend=args.extend_tracks,
-        extend_views=args.extend_views or None, passes=args.refine_passes or None,
+        extend_views=args.extend_views or None, passes=args.refine_passes or None, fixed_intrinsics=fixed,
     )
     final = ""
     if args.final_max_error:
-        removed = filter_and_adjust(rec, args.final_max_error, report=pycolmap.logging.minloglevel <= 0)
+        removed = filter_and_adjust(rec, args.final_max_error, pycolmap.logging.minloglevel <= 0, fixed)
         final = (f"; {removed} observations off by more than {args.final_max_error:g} px removed, mean "
                  f"reprojection error {rec.compute_mean_reprojection_error():.3f} px")
     tmp = unique_temp_path(model_path)

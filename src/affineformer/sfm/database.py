@@ -74,11 +74,14 @@ def write_database(
     image_dir: str | Path,
     merged: MergedMatches,
     camera_mode: str = "auto",
+    camera_params: tuple[float, ...] | None = None,
 ) -> dict[str, int]:
     """Create a fresh COLMAP database with cameras, images, keypoints and raw matches.
 
     Cameras come from ``pycolmap.import_images`` (EXIF focal length when present, else COLMAP's
-    prior). Only images that have keypoints are imported. The file appears atomically.
+    prior), SIMPLE_RADIAL; ``camera_params``: known ``(f, cx, cy, k)`` for every camera instead (COLMAP's
+    pixel convention: the image corner at 0, so a centred principal point is ``(W / 2, H / 2)``).
+    Only images that have keypoints are imported. The file appears atomically.
 
     Returns:
         image name -> COLMAP image id.
@@ -92,7 +95,11 @@ def write_database(
     try:
         pycolmap.Database.open(tmp).close()
         mode = getattr(pycolmap.CameraMode, camera_mode.upper())
-        pycolmap.import_images(tmp, str(image_dir), mode, names)
+        reader = pycolmap.ImageReaderOptions()
+        reader.camera_model = "SIMPLE_RADIAL"
+        if camera_params is not None:
+            reader.camera_params = ",".join(f"{float(v):.17g}" for v in camera_params)
+        pycolmap.import_images(tmp, str(image_dir), mode, names, reader)
         db = pycolmap.Database.open(tmp)
         try:
             ids = {image.name: image.image_id for image in db.read_all_images()}
@@ -139,6 +146,7 @@ def mapping_options(
     max_error: float = 4.0,
     global_ba_growth: float = COLMAP_GLOBAL_BA_GROWTH,
     init_min_tri_angle: float = COLMAP_INIT_MIN_TRI_ANGLE,
+    fixed_intrinsics: bool = False,
 ):
     """pycolmap's incremental-pipeline options, seeded, with one pixel error bound ``max_error`` for
     what COLMAP gives 4 px by default (its SIFT-tuned value): the two-view initialisation, the
@@ -148,7 +156,8 @@ def mapping_options(
     frames or in 3D points since the last one (COLMAP's ``ba_global_frames_ratio`` and
     ``ba_global_points_ratio``, both 1.1 by default); a larger factor runs fewer of them.
     ``init_min_tri_angle``: the median triangulation angle (degrees) the initial image pair needs;
-    COLMAP halves it twice when no pair meets it (16, 8, 4 by default)."""
+    COLMAP halves it twice when no pair meets it (16, 8, 4 by default). ``fixed_intrinsics``: bundle
+    adjustment keeps every camera's focal length, principal point and distortion (known cameras)."""
     pycolmap = import_pycolmap()
     options = pycolmap.IncrementalPipelineOptions()
     options.random_seed = 0
@@ -162,6 +171,9 @@ def mapping_options(
     options.triangulation.complete_max_reproj_error = e
     options.ba_global_frames_ratio = options.ba_global_points_ratio = float(global_ba_growth)
     options.mapper.init_min_tri_angle = float(init_min_tri_angle)
+    if fixed_intrinsics:
+        options.ba_refine_focal_length = options.ba_refine_principal_point = False
+        options.ba_refine_extra_params = False
     return options
 
 
@@ -174,12 +186,13 @@ def run_mapping(
     max_error: float = 4.0,
     global_ba_growth: float = COLMAP_GLOBAL_BA_GROWTH,
     init_min_tri_angle: float = COLMAP_INIT_MIN_TRI_ANGLE,
+    fixed_intrinsics: bool = False,
 ) -> ReconstructionSummary:
     """Incremental mapping; models are written to ``output_dir/0``, ``1``, ... (largest first).
 
     ``min_model_size`` defaults to ``min(10, number of images)`` so that small scenes still count.
     ``num_threads``: COLMAP's threads (-1: all). ``max_error``, ``global_ba_growth``,
-    ``init_min_tri_angle``: see :func:`mapping_options`.
+    ``init_min_tri_angle``, ``fixed_intrinsics``: see :func:`mapping_options`.
     """
     pycolmap = import_pycolmap()
     database_path, output_dir = Path(database_path), Path(output_dir)
@@ -188,7 +201,7 @@ def run_mapping(
         num_images = int(db.num_images())
     finally:
         db.close()
-    options = mapping_options(max_error, global_ba_growth, init_min_tri_angle)
+    options = mapping_options(max_error, global_ba_growth, init_min_tri_angle, fixed_intrinsics)
     options.min_model_size = int(min_model_size or max(2, min(10, num_images)))
     options.num_threads = int(num_threads)
 

@@ -135,6 +135,7 @@ def reconstruct_from_cache(
     coarse_tracks: bool = False,
     global_ba_growth: float | None = None,
     retry_init_angle: float | None = None,
+    camera_params: tuple[float, ...] | None = None,
 ) -> tuple[MergedMatches, int, ReconstructionSummary]:
     """Merge the cached pairs with at least ``min_matches`` matches of confidence ``min_confidence``
     or more, write and verify the database, map.
@@ -151,7 +152,8 @@ def reconstruct_from_cache(
     started at this many degrees instead of COLMAP's 16 (the mapper halves it twice; for footage of
     low parallax, where no pair reaches COLMAP's last 4 degrees; None: no retry). ``timings``: if
     given, receives the seconds of each stage (``merge``, ``database``, ``verification``, ``mapping``,
-    ``mapping_retry`` when it ran).
+    ``mapping_retry`` when it ran). ``camera_params``: known SIMPLE_RADIAL ``(f, cx, cy, k)`` of every
+    camera, kept fixed in the mapping (:func:`~affineformer.sfm.database.write_database`).
 
     Returns:
         (MergedMatches, number of verified pairs, ReconstructionSummary).
@@ -185,14 +187,14 @@ def reconstruct_from_cache(
     clock.lap("merge")
     write_pairs_file(output_dir / "pairs.txt", pairs)
     database = output_dir / "database.db"
-    write_database(database, image_dir, merged, camera_mode=camera_mode)
+    write_database(database, image_dir, merged, camera_mode=camera_mode, camera_params=camera_params)
     clock.lap("database")
     verified = verify_matches(database, max_error=max_error, min_inliers=min_matches, num_threads=num_threads)
     clock.lap("verification")
     growth = COLMAP_GLOBAL_BA_GROWTH if global_ba_growth is None else global_ba_growth
     summary = run_mapping(
         database, image_dir, output_dir / "sparse", num_threads=num_threads, max_error=max_error,
-        global_ba_growth=growth,
+        global_ba_growth=growth, fixed_intrinsics=camera_params is not None,
     )
     clock.lap("mapping")
     if summary.num_registered == 0 and retry_init_angle is not None:
@@ -200,6 +202,7 @@ def reconstruct_from_cache(
         summary = run_mapping(
             database, image_dir, output_dir / "sparse", num_threads=num_threads, max_error=max_error,
             global_ba_growth=growth, init_min_tri_angle=retry_init_angle,
+            fixed_intrinsics=camera_params is not None,
         )
         clock.lap("mapping_retry")
     return merged, verified, summary

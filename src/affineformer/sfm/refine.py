@@ -133,24 +133,35 @@ def track_table(rec) -> dict[int, list[tuple[int, int]]]:
     return tracks
 
 
-def filter_and_adjust(rec, max_error: float, report: bool = False) -> int:
+def adjustment_options(report: bool = False, fixed_intrinsics: bool = False):
+    """pycolmap's bundle-adjustment options: the solver's report printed when ``report``; every
+    camera's intrinsics kept when ``fixed_intrinsics`` (known cameras)."""
+    import pycolmap
+
+    options = pycolmap.BundleAdjustmentOptions()
+    options.print_summary = report
+    if fixed_intrinsics:
+        options.refine_focal_length = options.refine_principal_point = options.refine_extra_params = False
+    return options
+
+
+def filter_and_adjust(rec, max_error: float, report: bool = False, fixed_intrinsics: bool = False) -> int:
     """COLMAP's outlier filter at ``max_error`` pixels (every 3D point loses its observations
     reprojected farther, and points left with fewer than two or a triangulation angle below
     :data:`FILTER_MIN_TRI_ANGLE` go), then a bundle adjustment of ``rec`` (pycolmap Reconstruction,
-    in place; the solver's report printed when ``report``). Returns the observations removed."""
+    in place; :func:`adjustment_options`). Returns the observations removed."""
     import pycolmap
 
     before = sum(p.track.length() for p in rec.points3D.values())
     pycolmap.ObservationManager(rec).filter_all_points3D(float(max_error), FILTER_MIN_TRI_ANGLE)
-    options = pycolmap.BundleAdjustmentOptions()
-    options.print_summary = report
-    pycolmap.bundle_adjustment(rec, options)
+    pycolmap.bundle_adjustment(rec, adjustment_options(report, fixed_intrinsics))
     return before - sum(p.track.length() for p in rec.points3D.values())
 
 
 def refine_reconstruction(
     rec, matcher, image_dir, rounds: int = 1, max_shift: float = MAX_SHIFT_PX, max_error: float | None = None,
     extend: bool = False, extend_views: int | None = None, passes: int | None = None,
+    fixed_intrinsics: bool = False,
 ) -> RefinementStats:
     """Refine the observations of ``rec`` (pycolmap Reconstruction, modified in place) with the
     ``matcher``'s network (:class:`affineformer.Matcher`: its loading, resizing and precision), then
@@ -161,7 +172,8 @@ def refine_reconstruction(
     (the coarse reconstruction was mapped with a looser bound than the refined one should keep).
     ``extend``: after each round, :func:`extend_tracks` (needs ``max_error``), then bundle adjustment,
     the filter and bundle adjustment again; ``extend_views``: its ``max_views``. ``passes``: refiner passes
-    per observation (None: the model's ``fine_iterations``)."""
+    per observation (None: the model's ``fine_iterations``). ``fixed_intrinsics``: every bundle adjustment
+    keeps the cameras' intrinsics (known cameras)."""
     from pathlib import Path
 
     import pycolmap
@@ -208,11 +220,9 @@ def refine_reconstruction(
     report = pycolmap.logging.minloglevel <= 0
 
     def adjust() -> None:
-        options = pycolmap.BundleAdjustmentOptions()
-        options.print_summary = report
-        pycolmap.bundle_adjustment(rec, options)
+        pycolmap.bundle_adjustment(rec, adjustment_options(report, fixed_intrinsics))
         if max_error is not None:
-            filter_and_adjust(rec, max_error, report)
+            filter_and_adjust(rec, max_error, report, fixed_intrinsics)
 
     before = float(rec.compute_mean_reprojection_error())
     shifts: list[float] = []
