@@ -38,6 +38,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from affineformer.evaluation import sfm
     from affineformer.sfm.database import import_pycolmap
+    from affineformer.sfm.refine import adjustment_options
 
     pycolmap = import_pycolmap()
     model = Path(args.run) / "sparse" / "0"
@@ -55,9 +56,7 @@ def main(argv: list[str] | None = None) -> int:
               f"points {stats['points']:6d}  reprojection {stats['reprojection_error']:.3f} px")
 
     def adjust(rec, intrinsics: bool) -> None:
-        options = pycolmap.BundleAdjustmentOptions()
-        options.print_summary = False
-        options.refine_focal_length = options.refine_extra_params = intrinsics
+        options = adjustment_options(fixed_intrinsics=not intrinsics)
         pycolmap.bundle_adjustment(rec, options)
 
     rec = pycolmap.Reconstruction(str(model))
