@@ -113,6 +113,22 @@ def ground_truth_matches(cams, faces, i: int, j: int, per_side: int = 24, seed: 
     return (kp0 + noise[0]).astype(np.float32), (kp1 + noise[1]).astype(np.float32)
 
 
+def box_with_matches(tmp_path, azimuths: tuple[float, float] = (25.0, 65.0)):
+    """Four box views (:func:`render_scene`) in ``tmp_path/images`` and the exact matches of every pair:
+    (images folder, names, cameras, ``gt(name0, name1) -> (kp0, kp1, confidence)``)."""
+    images = tmp_path / "images"
+    images.mkdir()
+    names, cams, faces = render_scene(images, n_views=4, azimuths=azimuths)
+    truth = {(names[i], names[j]): ground_truth_matches(cams, faces, i, j)
+             for i in range(4) for j in range(i + 1, 4)}
+
+    def gt(a, b):
+        kp0, kp1 = truth[(a, b)]
+        return kp0, kp1, np.ones(len(kp0), np.float32)
+
+    return images, names, cams, gt
+
+
 # ----------------------------------------------------------------------------------------------
 # Pairs and shards
 
@@ -325,18 +341,7 @@ def _umeyama_residual(a: np.ndarray, b: np.ndarray) -> float:
 
 def test_mapping_recovers_box_cameras(tmp_path):
     """End to end from exact correspondences: all views registered, sub-pixel error, right poses."""
-    images = tmp_path / "images"
-    images.mkdir()
-    names, cams, faces = render_scene(images, n_views=4)
-    truth = {}
-    for i in range(4):
-        for j in range(i + 1, 4):
-            truth[(names[i], names[j])] = ground_truth_matches(cams, faces, i, j)
-
-    def gt(a, b):
-        kp0, kp1 = truth[(a, b)]
-        return kp0, kp1, np.ones(len(kp0), np.float32)
-
+    images, names, cams, gt = box_with_matches(tmp_path)
     out = tmp_path / "out"
     pairs = make_pairs(names, "exhaustive")
     match_pairs(pairs, gt, out / "matches", "gt", progress=False)
@@ -366,15 +371,7 @@ def test_filter_and_adjust_removes_exactly_the_observations_beyond_the_bound(tmp
     adjustment after it leaves no observation much beyond the bound."""
     from affineformer.sfm.refine import filter_and_adjust
 
-    images = tmp_path / "images"
-    images.mkdir()
-    names, cams, faces = render_scene(images, n_views=4)
-    truth = {(names[i], names[j]): ground_truth_matches(cams, faces, i, j)
-             for i in range(4) for j in range(i + 1, 4)}
-
-    def gt(a, b):
-        kp0, kp1 = truth[(a, b)]
-        return kp0, kp1, np.ones(len(kp0), np.float32)
+    images, names, cams, gt = box_with_matches(tmp_path)
 
     out = tmp_path / "out"
     pairs = make_pairs(names, "exhaustive")
@@ -409,15 +406,7 @@ def test_known_camera_params_stay_fixed_through_mapping_and_adjustment(tmp_path)
     length 10 % short is kept too (so it is fixed, not a prior) and fits the views worse."""
     from affineformer.sfm.refine import filter_and_adjust
 
-    images = tmp_path / "images"
-    images.mkdir()
-    names, cams, faces = render_scene(images, n_views=4)
-    truth = {(names[i], names[j]): ground_truth_matches(cams, faces, i, j)
-             for i in range(4) for j in range(i + 1, 4)}
-
-    def gt(a, b):
-        kp0, kp1 = truth[(a, b)]
-        return kp0, kp1, np.ones(len(kp0), np.float32)
+    images, names, cams, gt = box_with_matches(tmp_path)
 
     pairs = make_pairs(names, "exhaustive")
     centre = (K[0, 2] + COLMAP_OFFSET, K[1, 2] + COLMAP_OFFSET)  # COLMAP's pixels: W / 2, H / 2
@@ -440,27 +429,11 @@ def test_known_camera_params_stay_fixed_through_mapping_and_adjustment(tmp_path)
     assert errors["short"] > errors["true"]  # (the box barely constrains the focal length: 0.149 vs 0.135)
 
 
-def low_parallax_box(tmp_path):
-    """Four box views 1 degree apart on their orbit (3 in all), their cameras and exact matches:
-    (images folder, names, cameras, ``gt(name0, name1) -> (kp0, kp1, confidence)``)."""
-    images = tmp_path / "images"
-    images.mkdir()
-    names, cams, faces = render_scene(images, n_views=4, azimuths=(40.0, 43.0))
-    truth = {(names[i], names[j]): ground_truth_matches(cams, faces, i, j)
-             for i in range(4) for j in range(i + 1, 4)}
-
-    def gt(a, b):
-        kp0, kp1 = truth[(a, b)]
-        return kp0, kp1, np.ones(len(kp0), np.float32)
-
-    return images, names, cams, gt
-
-
 def test_low_parallax_maps_only_with_the_retry_from_a_lower_initial_angle(tmp_path):
-    """The low-parallax box views: no pair reaches the 4 degrees of COLMAP's last initialisation, so
-    the mapping registers nothing; the retry from 4 degrees (relaxed to 2 and 1 by the mapper)
-    registers all four with the right cameras and focal length."""
-    images, names, cams, gt = low_parallax_box(tmp_path)
+    """Four box views 1 degree apart on their orbit (3 in all): no pair reaches the 4 degrees of
+    COLMAP's last initialisation, so the mapping registers nothing; the retry from 4 degrees (relaxed
+    to 2 and 1 by the mapper) registers all four with the right cameras and focal length."""
+    images, names, cams, gt = box_with_matches(tmp_path, azimuths=(40.0, 43.0))
     pairs = make_pairs(names, "exhaustive")
     summaries, timings = {}, {}
     for retry in (None, 4.0):
@@ -483,13 +456,13 @@ def test_low_parallax_maps_only_with_the_retry_from_a_lower_initial_angle(tmp_pa
 
 
 def test_reconstruct_retries_a_low_parallax_mapping_and_says_so(tmp_path, capsys):
-    """``affineformer reconstruct --merge`` on cached exact matches of the low-parallax box views: the
-    default retry maps them (exit 0, and it says the first mapping failed); ``--retry-init-angle 0``
-    fails with a one-line error and exit 1."""
+    """``affineformer reconstruct --merge`` on cached exact matches of the low-parallax box views (1
+    degree apart): the default retry maps them (exit 0, and it says the first mapping failed);
+    ``--retry-init-angle 0`` fails with a one-line error and exit 1."""
     from affineformer import cli
     from affineformer.commands.reconstruct import matcher_settings, settle_options
 
-    images, names, _, gt = low_parallax_box(tmp_path)
+    images, names, _, gt = box_with_matches(tmp_path, azimuths=(40.0, 43.0))
     for extra, code in (([], 0), (["--retry-init-angle", "0"], 1)):
         out = tmp_path / f"out{len(extra)}"
         argv = ["reconstruct", str(images), str(out), "--merge", "--camera-mode", "single", "--quiet",
@@ -514,22 +487,13 @@ def test_reconstruct_camera_params_reach_the_model(tmp_path):
     from affineformer import cli
     from affineformer.commands.reconstruct import matcher_settings, settle_options
 
-    images = tmp_path / "images"
-    images.mkdir()
-    names, cams, faces = render_scene(images, n_views=4)
-    truth = {(names[i], names[j]): ground_truth_matches(cams, faces, i, j)
-             for i in range(4) for j in range(i + 1, 4)}
+    images, names, _, gt = box_with_matches(tmp_path)
     out = tmp_path / "out"
     given = f"{FOCAL:g},{W / 2:g},{H / 2:g}"
     argv = ["reconstruct", str(images), str(out), "--merge", "--camera-mode", "single", "--quiet",
             "--refine-tracks", "0", "--camera-params", given]
     args = cli.build_parser().parse_args(argv)
     settle_options(args)
-
-    def gt(a, b):
-        kp0, kp1 = truth[(a, b)]
-        return kp0, kp1, np.ones(len(kp0), np.float32)
-
     match_pairs(make_pairs(names, "exhaustive"), gt, out / "matches", matcher_settings(args), progress=False)
     assert cli.main(argv) == 0
     rec = import_pycolmap().Reconstruction(str(out / "sparse" / "0"))
