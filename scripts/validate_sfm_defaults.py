@@ -84,6 +84,12 @@ ROUNDS: dict[int, dict[str, tuple[list[str], str]]] = {
     12: {  # round 11's better candidate on four new sequences, as a nearly free one
         "final-max-error-0.5": (["--final-max-error", "0.5"], "free"),
     },
+    13: {  # a tighter final filter, repeated until it settles (chosen on two development sequences)
+        "final-max-error-0.3-passes-3": (["--final-max-error", "0.3", "--final-passes", "3"], "deficit"),
+    },
+    14: {  # the mapping on the cameras' prior intrinsics, freed afterwards (round 13's street-788)
+        "map-prior-intrinsics": (["--map-prior-intrinsics"], "deficit-accuracy"),
+    },
 }
 
 
@@ -110,13 +116,15 @@ AFTER_MAPPING = {"--refine-tracks", "--extend-tracks", "--no-extend-tracks", "--
                  "--refine-passes"}
 #: reconstruct options that act on the final model alone: with ``--from-final`` a run differing from the
 #: defaults only in these applies them to a copy of the defaults' final model of an earlier run.
-AFTER_REFINEMENT = {"--final-max-error"}
+AFTER_REFINEMENT = {"--final-max-error", "--final-passes"}
 MIN_GAIN = 1.0        # accuracy: pooled AUC@5 at least this much higher
 SPEED_SLACK = 0.5     # speed: pooled AUC@5 at most this much lower
 MIN_SAVING = 0.10     # speed: end-to-end time at least this share lower
 REVERT_GAIN = 0.3     # revert (round 10): a speed choice is undone if it costs at least this much AUC@5
 FREE_GAIN = 0.3       # free (round 12): pooled AUC@5 at least this much higher ...
 FREE_TIME = 0.05      # ... at most this share more time end to end
+DEFICIT_SHARE = 0.2   # deficit (round 13): the pooled 100 - AUC@5 at least this share smaller ...
+DEFICIT_TIME = 0.10   # ... at most this share more time end to end
 
 
 def matching_options(options: list[str], after: set[str] = AFTER_MATCHING) -> tuple[str, ...]:
@@ -149,6 +157,15 @@ def verdict(base: dict, cand: dict, kind: str) -> tuple[bool, str]:
     elif kind == "free":  # a small gain that costs (almost) no time
         ok = gain >= FREE_GAIN and cand["seconds"] <= (1.0 + FREE_TIME) * base["seconds"] + eps
         need = f"AUC@5 >= +{FREE_GAIN:g} and time at most {FREE_TIME:.0%} higher"
+    elif kind == "deficit":  # a share of what is left to 100, so that saturated sequences can show a gain
+        shrink = 1.0 - (100.0 - cand["auc@5"]) / max(100.0 - base["auc@5"], 1e-9) + eps
+        ok = shrink >= DEFICIT_SHARE and cand["seconds"] <= (1.0 + DEFICIT_TIME) * base["seconds"] + eps
+        need = (f"the AUC@5 deficit {DEFICIT_SHARE:.0%} smaller (it shrinks {shrink:.0%}) and time at most "
+                f"{DEFICIT_TIME:.0%} higher")
+    elif kind == "deficit-accuracy":  # round 14: that share at any time cost
+        shrink = 1.0 - (100.0 - cand["auc@5"]) / max(100.0 - base["auc@5"], 1e-9) + eps
+        ok = shrink >= DEFICIT_SHARE
+        need = f"the AUC@5 deficit {DEFICIT_SHARE:.0%} smaller (it shrinks {shrink:.0%})"
     elif kind == "either":  # passes as an accuracy or as a speed candidate
         ok = accurate or fast
         need = f"AUC@5 >= +{MIN_GAIN:g}, or AUC@5 >= -{SPEED_SLACK:g} and time >= {MIN_SAVING:.0%} lower"
@@ -261,7 +278,7 @@ def final_variant(seq, source: Path, work: Path, options: list[str], pairs: str 
     t = time.perf_counter()
     if args.final_max_error:
         with colmap_log(verbose=False):
-            filter_and_adjust(rec, args.final_max_error)
+            filter_and_adjust(rec, args.final_max_error, passes=args.final_passes)
     seconds = time.perf_counter() - t
     (work / "sparse" / "0").mkdir(parents=True)
     rec.write(str(work / "sparse" / "0"))

@@ -253,7 +253,8 @@ def test_reconstruct_shards_resume_and_database(tmp_path, capsys):
     assert all(g <= e for g, e in zip(got, expected, strict=True)) and sum(got) > 0
     # the options that act after matching map again without matching again (README "Reconstruction")
     after = ["--global-ba-growth", "1.5", "--no-extend-tracks", "--quantum", "2", "--max-error", "2",
-             "--refine-passes", "2", "--retry-init-angle", "2", "--final-max-error", "1.5"]
+             "--refine-passes", "2", "--retry-init-angle", "2", "--final-max-error", "1.5",
+             "--final-passes", "2"]
     capsys.readouterr()
     assert main([*common, *after]) in (0, 1)
     printed = capsys.readouterr().out

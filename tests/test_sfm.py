@@ -400,6 +400,41 @@ def test_filter_and_adjust_removes_exactly_the_observations_beyond_the_bound(tmp
     assert max(errors(p).max() for p in rec.points3D.values()) < bound + 0.1
 
 
+def test_filter_and_adjust_passes_repeat_until_nothing_crosses_the_bound(tmp_path):
+    """``filter_and_adjust(passes=N)`` (``reconstruct --final-passes``) is the single pass repeated: on
+    the box model at 0.25 px the second pass finds observations the first adjustment pushed beyond the
+    bound, the counts add up to those of single passes called in turn, and with enough passes the
+    model settles (a last filter at the bound removes nothing) and the passes stop early."""
+    import pycolmap
+
+    from affineformer.sfm.refine import FILTER_MIN_TRI_ANGLE, filter_and_adjust
+
+    images, names, cams, gt = box_with_matches(tmp_path)
+    out = tmp_path / "out"
+    pairs = make_pairs(names, "exhaustive")
+    match_pairs(pairs, gt, out / "matches", "gt", progress=False)
+    _, _, summary = reconstruct_from_cache(pairs, images, out, "gt", camera_mode="single")
+
+    def observations(rec) -> int:
+        return sum(p.track.length() for p in rec.points3D.values())
+
+    bound = 0.25
+    single = pycolmap.Reconstruction(str(summary.path))
+    counts = [filter_and_adjust(single, bound) for _ in range(3)]
+    assert counts[0] > 0 and counts[1] > 0  # the first adjustment moved observations across the bound
+    repeated = pycolmap.Reconstruction(str(summary.path))
+    total = observations(repeated)
+    assert filter_and_adjust(repeated, bound, passes=3) == sum(counts)
+    assert observations(repeated) == observations(single) == total - sum(counts)
+
+    settled = pycolmap.Reconstruction(str(summary.path))
+    removed = filter_and_adjust(settled, bound, passes=50)
+    left = observations(settled)
+    assert left == total - removed
+    pycolmap.ObservationManager(settled).filter_all_points3D(bound, FILTER_MIN_TRI_ANGLE)
+    assert observations(settled) == left  # settled: nothing beyond the bound
+
+
 def test_known_camera_params_stay_fixed_through_mapping_and_adjustment(tmp_path):
     """``camera_params`` (``reconstruct --camera-params``): the box's true SIMPLE_RADIAL intrinsics
     come out of the mapping and a final filter exactly as given, with the right cameras; a focal
@@ -631,10 +666,13 @@ def test_reconstruct_defaults_of_the_sfm_rounds():
     for bad in ("500,320", "0,320,240", "a,b,c", "500,320,240,0,1"):
         with pytest.raises(SystemExit):
             cli.build_parser().parse_args(["reconstruct", "a", "b", "--camera-params", bad])
+    from affineformer.commands.reconstruct import FINAL_PASSES
+
+    assert FINAL_PASSES == 1 and args.final_passes == FINAL_PASSES  # round 13
     for bad in (["--final-max-error", "1.5"], ["--final-max-error", "-0.5"],
-                ["--final-max-error", "0.5", "--refine-tracks", "0"]):
+                ["--final-max-error", "0.5", "--refine-tracks", "0"], ["--final-passes", "0"]):
         ns = cli.build_parser().parse_args(["reconstruct", "a", "b", *bad])
-        with pytest.raises(UserError, match="--final-max-error"):
+        with pytest.raises(UserError, match="--final-(max-error|passes)"):
             settle_options(ns)
 
 

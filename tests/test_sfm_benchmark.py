@@ -162,9 +162,16 @@ def test_sfm_defaults_rule(load_script):
     assert script.verdict(base, {"auc@5": 50.3, "seconds": 210.0}, "free")[0]
     assert not script.verdict(base, {"auc@5": 50.29, "seconds": 100.0}, "free")[0]
     assert not script.verdict(base, {"auc@5": 52.0, "seconds": 210.5}, "free")[0]
-    # round 11's candidates act on the final model alone: --from-final may run them, no others
+    # "deficit" (round 13): 100 - AUC@5 at least a fifth smaller, at most 10 % more time
+    assert script.verdict(base, {"auc@5": 60.0, "seconds": 220.0}, "deficit")[0]  # 50 -> 40 left
+    assert not script.verdict(base, {"auc@5": 59.9, "seconds": 100.0}, "deficit")[0]
+    assert not script.verdict(base, {"auc@5": 70.0, "seconds": 220.5}, "deficit")[0]
+    near = {"auc@5": 98.0, "seconds": 200.0}  # saturated: +0.4 is a fifth of what is left
+    assert script.verdict(near, {"auc@5": 98.4, "seconds": 200.0}, "deficit")[0]
+    assert not script.verdict(near, {"auc@5": 98.39, "seconds": 200.0}, "deficit")[0]
+    # rounds 11-13's candidates act on the final model alone: --from-final may run them, no others
     assert all(script.matching_options(opts, script.AFTER_REFINEMENT) == ()
-               for opts, _ in script.ROUNDS[11].values())
+               for r in (11, 12, 13) for opts, _ in script.ROUNDS[r].values())
     assert script.matching_options(["--extend-views", "0"], script.AFTER_REFINEMENT) != ()
     with pytest.raises(ValueError):
         script.verdict(base, base, "other")

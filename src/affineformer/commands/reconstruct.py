@@ -53,6 +53,11 @@ RETRY_INIT_ANGLE = 4.0
 #: after the track refinement and extension, filter the observations at this bound (px) and bundle-adjust
 #: once more (``sfm.refine.filter_and_adjust``); 0: off (docs/design.md "SfM defaults", round 11).
 FINAL_MAX_ERROR = 0.0
+#: passes of that filter and adjustment (each adjustment moves the model, and more observations can
+#: cross the bound; the passes stop early when one removes nothing; docs/design.md "SfM defaults", round 13).
+FINAL_PASSES = 1
+#: map with the cameras' prior intrinsics fixed, then free them (docs/design.md "SfM defaults", round 14).
+MAP_PRIOR_INTRINSICS = False
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -164,6 +169,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         f"{FINAL_MAX_ERROR:g}, docs/design.md 'SfM defaults' round 11; needs --refine-tracks)",
     )
     p.add_argument(
+        "--map-prior-intrinsics", action=argparse.BooleanOptionalAction, default=MAP_PRIOR_INTRINSICS,
+        help="incremental mapping with every camera's prior intrinsics fixed (EXIF focal length, else "
+        "COLMAP's 1.2 x the larger image side), then one bundle adjustment with them free, before the track "
+        "refinement "
+        "(against a focal length that drifts while few views are registered; default "
+        f"{'on' if MAP_PRIOR_INTRINSICS else 'off'}, docs/design.md 'SfM defaults' round 14; no effect with "
+        "--camera-params)",
+    )
+    p.add_argument(
+        "--final-passes", type=int, default=FINAL_PASSES, metavar="N",
+        help="with --final-max-error: filter and bundle-adjust up to N times, stopping when a pass removes "
+        f"nothing (default {FINAL_PASSES}, docs/design.md 'SfM defaults' round 13)",
+    )
+    p.add_argument(
         "--refine-passes", type=int, default=0, metavar="N",
         help="passes of the refiner per observation in the track refinement and extension (default 0: the "
         "weights' own number of refinement passes, as in matching); fewer is faster",
@@ -221,6 +240,8 @@ def settle_options(args: argparse.Namespace) -> None:
     if not 0.0 <= args.final_max_error <= args.max_error:
         raise UserError(f"--final-max-error must be between 0 and --max-error ({args.max_error:g}), got "
                         f"{args.final_max_error:g}")
+    if args.final_passes < 1:
+        raise UserError(f"--final-passes must be 1 or more, got {args.final_passes}")
     if args.final_max_error and args.refine_tracks < 1:
         raise UserError("--final-max-error filters the refined tracks: give --refine-tracks 1 or more")
     if args.coarse_tracks and args.refine_tracks < 1:
@@ -308,6 +329,7 @@ def run(args: argparse.Namespace) -> int:
             global_ba_growth=args.global_ba_growth,
             retry_init_angle=args.retry_init_angle or None,
             camera_params=getattr(args, "camera_params", None),
+            prior_intrinsics=args.map_prior_intrinsics,
         )
     if args.export_hloc is not None:
         from ..sfm.hloc_io import write_hloc
@@ -398,8 +420,10 @@ def refine_model(args: argparse.Namespace, images, model_path, match_fn=None, ma
     )
     final = ""
     if args.final_max_error:
-        removed = filter_and_adjust(rec, args.final_max_error, pycolmap.logging.minloglevel <= 0, fixed)
-        final = (f"; {removed} observations off by more than {args.final_max_error:g} px removed, mean "
+        removed = filter_and_adjust(rec, args.final_max_error, pycolmap.logging.minloglevel <= 0, fixed,
+                                    passes=args.final_passes)
+        final = (f"; {removed} observations off by more than {args.final_max_error:g} px removed "
+                 f"({args.final_passes} pass{'es' if args.final_passes > 1 else ''} at most), mean "
                  f"reprojection error {rec.compute_mean_reprojection_error():.3f} px")
     tmp = unique_temp_path(model_path)
     tmp.mkdir()

@@ -187,12 +187,17 @@ def run_mapping(
     global_ba_growth: float = COLMAP_GLOBAL_BA_GROWTH,
     init_min_tri_angle: float = COLMAP_INIT_MIN_TRI_ANGLE,
     fixed_intrinsics: bool = False,
+    release_intrinsics: bool = False,
 ) -> ReconstructionSummary:
     """Incremental mapping; models are written to ``output_dir/0``, ``1``, ... (largest first).
 
     ``min_model_size`` defaults to ``min(10, number of images)`` so that small scenes still count.
     ``num_threads``: COLMAP's threads (-1: all). ``max_error``, ``global_ba_growth``,
-    ``init_min_tri_angle``, ``fixed_intrinsics``: see :func:`mapping_options`.
+    ``init_min_tri_angle``, ``fixed_intrinsics``: see :func:`mapping_options`. ``release_intrinsics``:
+    map with the database's intrinsics fixed (without EXIF, COLMAP's prior focal length, 1.2 x the
+    larger image side), then give every model one bundle adjustment with them free
+    (``reconstruct --map-prior-intrinsics``): a focal length estimated while few views are registered
+    can drift far on footage of small rotation, and the model built on it does not recover.
     """
     pycolmap = import_pycolmap()
     database_path, output_dir = Path(database_path), Path(output_dir)
@@ -201,7 +206,8 @@ def run_mapping(
         num_images = int(db.num_images())
     finally:
         db.close()
-    options = mapping_options(max_error, global_ba_growth, init_min_tri_angle, fixed_intrinsics)
+    fixed = fixed_intrinsics or release_intrinsics
+    options = mapping_options(max_error, global_ba_growth, init_min_tri_angle, fixed)
     options.min_model_size = int(min_model_size or max(2, min(10, num_images)))
     options.num_threads = int(num_threads)
 
@@ -211,6 +217,11 @@ def run_mapping(
     try:
         models = pycolmap.incremental_mapping(str(database_path), str(image_dir), str(work), options)
         ranked = sorted(models.values(), key=lambda r: (r.num_reg_images(), r.num_points3D()), reverse=True)
+        if release_intrinsics and not fixed_intrinsics:
+            from .refine import adjustment_options
+
+            for rec in ranked:
+                pycolmap.bundle_adjustment(rec, adjustment_options())
         staged = work / "models"
         staged.mkdir()
         for k, rec in enumerate(ranked):

@@ -136,6 +136,7 @@ def reconstruct_from_cache(
     global_ba_growth: float | None = None,
     retry_init_angle: float | None = None,
     camera_params: tuple[float, ...] | None = None,
+    prior_intrinsics: bool = False,
 ) -> tuple[MergedMatches, int, ReconstructionSummary]:
     """Merge the cached pairs with at least ``min_matches`` matches of confidence ``min_confidence``
     or more, write and verify the database, map.
@@ -154,6 +155,8 @@ def reconstruct_from_cache(
     given, receives the seconds of each stage (``merge``, ``database``, ``verification``, ``mapping``,
     ``mapping_retry`` when it ran). ``camera_params``: known SIMPLE_RADIAL ``(f, cx, cy, k)`` of every
     camera, kept fixed in the mapping (:func:`~affineformer.sfm.database.write_database`).
+    ``prior_intrinsics``: map with the cameras' prior intrinsics fixed, then free them in one bundle
+    adjustment (:func:`~affineformer.sfm.database.run_mapping`'s ``release_intrinsics``).
 
     Returns:
         (MergedMatches, number of verified pairs, ReconstructionSummary).
@@ -195,6 +198,7 @@ def reconstruct_from_cache(
     summary = run_mapping(
         database, image_dir, output_dir / "sparse", num_threads=num_threads, max_error=max_error,
         global_ba_growth=growth, fixed_intrinsics=camera_params is not None,
+        release_intrinsics=prior_intrinsics,
     )
     clock.lap("mapping")
     if summary.num_registered == 0 and retry_init_angle is not None:
@@ -202,7 +206,7 @@ def reconstruct_from_cache(
         summary = run_mapping(
             database, image_dir, output_dir / "sparse", num_threads=num_threads, max_error=max_error,
             global_ba_growth=growth, init_min_tri_angle=retry_init_angle,
-            fixed_intrinsics=camera_params is not None,
+            fixed_intrinsics=camera_params is not None, release_intrinsics=prior_intrinsics,
         )
         clock.lap("mapping_retry")
     return merged, verified, summary

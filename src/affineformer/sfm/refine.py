@@ -145,17 +145,28 @@ def adjustment_options(report: bool = False, fixed_intrinsics: bool = False):
     return options
 
 
-def filter_and_adjust(rec, max_error: float, report: bool = False, fixed_intrinsics: bool = False) -> int:
+def filter_and_adjust(
+    rec, max_error: float, report: bool = False, fixed_intrinsics: bool = False, passes: int = 1
+) -> int:
     """COLMAP's outlier filter at ``max_error`` pixels (every 3D point loses its observations
     reprojected farther, and points left with fewer than two or a triangulation angle below
     :data:`FILTER_MIN_TRI_ANGLE` go), then a bundle adjustment of ``rec`` (pycolmap Reconstruction,
-    in place; :func:`adjustment_options`). Returns the observations removed."""
+    in place; :func:`adjustment_options`); ``passes`` times, stopping early after a pass that
+    removes nothing (each adjustment moves the model, and more observations can cross the bound).
+    Returns the observations removed in all."""
     import pycolmap
 
-    before = sum(p.track.length() for p in rec.points3D.values())
-    pycolmap.ObservationManager(rec).filter_all_points3D(float(max_error), FILTER_MIN_TRI_ANGLE)
-    pycolmap.bundle_adjustment(rec, adjustment_options(report, fixed_intrinsics))
-    return before - sum(p.track.length() for p in rec.points3D.values())
+    def observations() -> int:
+        return sum(p.track.length() for p in rec.points3D.values())
+
+    first = count = observations()
+    for k in range(max(1, int(passes))):
+        pycolmap.ObservationManager(rec).filter_all_points3D(float(max_error), FILTER_MIN_TRI_ANGLE)
+        if k > 0 and observations() == count:
+            break  # nothing crossed the bound since the last adjustment: that model stands
+        pycolmap.bundle_adjustment(rec, adjustment_options(report, fixed_intrinsics))
+        count = observations()
+    return first - count
 
 
 def refine_reconstruction(

@@ -1,0 +1,67 @@
+#!/usr/bin/env python3
+"""The final filter of ``reconstruct`` (``--final-max-error PX --final-passes N``) at several bounds,
+pass by pass, on the final model of an SfM-benchmark run (docs/design.md "SfM defaults", round 13).
+Nothing is written.
+
+    SEQ=plaza_s783_640x480_n40_ss2_5e9cf6fb56
+    python scripts/sfm_final_filter.py runs/dev-plaza-783/work/$SEQ/affineformer \\
+        ~/.cache/affineformer/sfm/$SEQ/gt.json --bounds 0.5,0.3 --passes 5
+
+For each bound, a fresh copy of ``RUN/sparse/0`` is filtered and bundle-adjusted ``--passes`` times
+(:func:`affineformer.sfm.refine.filter_and_adjust`, one pass per call: what ``passes=N`` computes
+until a pass removes nothing, where it stops); after each pass: pairwise AUC@5 / @10, the focal
+length, 3D points, the mean reprojection error, observations removed by that pass and the seconds so
+far.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("run", help="an eval sfm work folder of one method (holds sparse/0)")
+    ap.add_argument("gt", help="the sequence's gt.json")
+    ap.add_argument("--bounds", default="0.5,0.3", help="comma-separated final bounds (px)")
+    ap.add_argument("--passes", type=int, default=3)
+    args = ap.parse_args(argv)
+
+    from affineformer.evaluation import sfm
+    from affineformer.sfm.database import import_pycolmap
+    from affineformer.sfm.refine import filter_and_adjust
+
+    pycolmap = import_pycolmap()
+    pycolmap.logging.minloglevel = 2
+    model = Path(args.run) / "sparse" / "0"
+    if not model.is_dir():
+        print(f"error: no model at {model}", file=sys.stderr)
+        return 2
+    doc = json.loads(Path(args.gt).expanduser().read_text())
+    gt = {n: np.array(T) for n, T in zip(doc["names"], doc["T_cw"], strict=True)}
+
+    def report(rec, tag: str) -> None:
+        poses, stats = sfm.reconstruction_poses(rec)
+        s = sfm.summarize(sfm.pairwise_errors(gt, poses), len(poses), len(gt))
+        print(f"{tag:<34} AUC@5 {s['auc@5']:6.2f}  @10 {s['auc@10']:6.2f}  focal {stats['focal']:7.1f} px  "
+              f"points {stats['points']:6d}  reprojection {stats['reprojection_error']:.3f} px", flush=True)
+
+    print(f"true focal length {float(doc['K'][0][0]):.1f} px")
+    report(pycolmap.Reconstruction(str(model)), "as mapped (the defaults)")
+    for bound in (float(b) for b in args.bounds.split(",")):
+        rec = pycolmap.Reconstruction(str(model))
+        t = time.perf_counter()
+        for k in range(args.passes):
+            removed = filter_and_adjust(rec, bound)
+            report(rec, f"{bound:g} px, pass {k + 1}: -{removed}, {time.perf_counter() - t:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
