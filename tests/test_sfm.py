@@ -435,6 +435,36 @@ def test_filter_and_adjust_passes_repeat_until_nothing_crosses_the_bound(tmp_pat
     assert observations(settled) == left  # settled: nothing beyond the bound
 
 
+def test_map_prior_intrinsics_is_the_fixed_mapping_then_one_free_adjustment(tmp_path):
+    """``prior_intrinsics`` (``reconstruct --map-prior-intrinsics``): the mapper keeps COLMAP's prior
+    (here the box's true intrinsics: 1.2 x the larger side, centred, no distortion) exactly, and the
+    model written is that mapping after one bundle adjustment with the intrinsics free, with the right
+    cameras."""
+    from affineformer.sfm.database import run_mapping
+    from affineformer.sfm.refine import adjustment_options
+
+    pycolmap = import_pycolmap()
+    images, names, cams, gt = box_with_matches(tmp_path)
+    out = tmp_path / "out"
+    pairs = make_pairs(names, "exhaustive")
+    match_pairs(pairs, gt, out / "matches", "gt", progress=False)
+    _, _, summary = reconstruct_from_cache(pairs, images, out, "gt", camera_mode="single", num_threads=1,
+                                           prior_intrinsics=True)
+    assert summary.num_registered == 4
+    released = pycolmap.Reconstruction(str(summary.path))
+
+    fixed = run_mapping(out / "database.db", images, tmp_path / "fixed", num_threads=1, fixed_intrinsics=True)
+    rec = pycolmap.Reconstruction(str(fixed.path))
+    prior = (FOCAL, W / 2, H / 2, 0.0)  # COLMAP's pixels: the centre is W / 2, H / 2
+    np.testing.assert_allclose(next(iter(rec.cameras.values())).params, prior, rtol=0, atol=1e-9)
+    pycolmap.bundle_adjustment(rec, adjustment_options())
+    got = next(iter(released.cameras.values())).params
+    np.testing.assert_allclose(got, next(iter(rec.cameras.values())).params, rtol=1e-6, atol=1e-9)
+    assert got[0] != FOCAL  # freed by the adjustment
+    est = np.array([released.find_image_with_name(n).projection_center() for n in names])
+    assert _umeyama_residual(est, np.array([-R.T @ t for R, t in cams])) < 0.02
+
+
 def test_known_camera_params_stay_fixed_through_mapping_and_adjustment(tmp_path):
     """``camera_params`` (``reconstruct --camera-params``): the box's true SIMPLE_RADIAL intrinsics
     come out of the mapping and a final filter exactly as given, with the right cameras; a focal
@@ -514,6 +544,43 @@ def test_reconstruct_retries_a_low_parallax_mapping_and_says_so(tmp_path, capsys
         else:
             assert captured.err.strip().splitlines()[-1] == (
                 "reconstruction failed: COLMAP could not register any image pair")
+
+
+def test_collapse_note_flags_street_788_and_not_the_healthy_models():
+    """``reconstruct``'s warning for a collapsed model: street-788's mapped model (2234 3D points for
+    393746 merged keypoints) is flagged, with the options to try; the healthy models of rounds 13
+    and 14 (the lowest share: street-791, 14601 of 110368) are not; a run that already fixed the
+    intrinsics gets the warning without that advice."""
+    from affineformer.commands.reconstruct import collapse_note
+
+    note = collapse_note(2234, 393746, False)
+    assert note is not None and "0.6 %" in note and "--map-prior-intrinsics" in note
+    assert collapse_note(14601, 110368, False) is None
+    given = collapse_note(2234, 393746, True)
+    assert given is not None and "--map-prior-intrinsics" not in given
+    assert collapse_note(0, 0, False) is None
+
+
+def test_reconstruct_warns_of_a_collapsed_model(tmp_path, capsys, monkeypatch):
+    """The warning reaches the run's stderr (the box's model is healthy, so the share is raised to
+    flag it) and the run still succeeds with its model."""
+    from affineformer import cli
+    from affineformer.commands import reconstruct
+    from affineformer.commands.reconstruct import matcher_settings, settle_options
+
+    images, names, _, gt = box_with_matches(tmp_path)
+    out = tmp_path / "out"
+    argv = ["reconstruct", str(images), str(out), "--merge", "--camera-mode", "single", "--quiet",
+            "--refine-tracks", "0"]
+    args = cli.build_parser().parse_args(argv)
+    settle_options(args)
+    match_pairs(make_pairs(names, "exhaustive"), gt, out / "matches", matcher_settings(args), progress=False)
+    assert cli.main(argv) == 0
+    assert "collapsed" not in capsys.readouterr().err
+    monkeypatch.setattr(reconstruct, "COLLAPSED_SHARE", 2.0)
+    assert cli.main(argv) == 0
+    captured = capsys.readouterr()
+    assert "the model has probably collapsed" in captured.err and "registered 4/4 images" in captured.out
 
 
 def test_reconstruct_camera_params_reach_the_model(tmp_path):
@@ -669,6 +736,9 @@ def test_reconstruct_defaults_of_the_sfm_rounds():
     from affineformer.commands.reconstruct import FINAL_PASSES
 
     assert FINAL_PASSES == 1 and args.final_passes == FINAL_PASSES  # round 13
+    from affineformer.commands.reconstruct import MAP_PRIOR_INTRINSICS
+
+    assert MAP_PRIOR_INTRINSICS is False and args.map_prior_intrinsics is MAP_PRIOR_INTRINSICS  # round 14
     for bad in (["--final-max-error", "1.5"], ["--final-max-error", "-0.5"],
                 ["--final-max-error", "0.5", "--refine-tracks", "0"], ["--final-passes", "0"]):
         ns = cli.build_parser().parse_args(["reconstruct", "a", "b", *bad])

@@ -169,6 +169,9 @@ def test_sfm_defaults_rule(load_script):
     near = {"auc@5": 98.0, "seconds": 200.0}  # saturated: +0.4 is a fifth of what is left
     assert script.verdict(near, {"auc@5": 98.4, "seconds": 200.0}, "deficit")[0]
     assert not script.verdict(near, {"auc@5": 98.39, "seconds": 200.0}, "deficit")[0]
+    # "deficit-accuracy" (round 14): the same share at any time cost
+    assert script.verdict(near, {"auc@5": 98.4, "seconds": 900.0}, "deficit-accuracy")[0]
+    assert not script.verdict(near, {"auc@5": 98.39, "seconds": 100.0}, "deficit-accuracy")[0]
     # rounds 11-13's candidates act on the final model alone: --from-final may run them, no others
     assert all(script.matching_options(opts, script.AFTER_REFINEMENT) == ()
                for r in (11, 12, 13) for opts, _ in script.ROUNDS[r].values())

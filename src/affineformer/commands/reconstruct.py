@@ -354,6 +354,10 @@ def run(args: argparse.Namespace) -> int:
             f"triangulation angle from {summary.init_min_tri_angle:g} degrees (--retry-init-angle)"
         )
     print(f"{summary}; model in {summary.path}")
+    given = args.map_prior_intrinsics or getattr(args, "camera_params", None) is not None
+    note = collapse_note(summary.num_points3D, n_kp, given)
+    if note:
+        print(note, file=sys.stderr)
     if args.refine_tracks > 0:
         clock = StageClock(timings)
         with colmap_log(verbose=not args.quiet):
@@ -362,6 +366,24 @@ def run(args: argparse.Namespace) -> int:
     write_timings(output, timings)
     print("seconds: " + ", ".join(f"{k} {v:.1f}" for k, v in timings.items()))
     return 0
+
+
+#: a mapped model with fewer 3D points than this share of the merged keypoints has probably collapsed:
+#: validation sequence street-788 maps 0.6 % (focal length 345 px against 604); the healthy models
+#: of rounds 13 and 14 and of two development sequences, 13-17 % (docs/design.md "SfM defaults", round 14)
+COLLAPSED_SHARE = 0.03
+
+
+def collapse_note(points3D: int, keypoints: int, intrinsics_given: bool) -> str | None:
+    """The warning ``reconstruct`` prints when the mapped model has fewer than :data:`COLLAPSED_SHARE`
+    3D points per merged keypoint (None otherwise), with what to try unless the run already did."""
+    if keypoints <= 0 or points3D >= COLLAPSED_SHARE * keypoints:
+        return None
+    hint = "" if intrinsics_given else (
+        "; the focal length may have drifted in the mapping: try --map-prior-intrinsics, or give the "
+        "camera with --camera-params")
+    return (f"warning: only {points3D} 3D points for {keypoints} merged keypoints "
+            f"({100.0 * points3D / keypoints:.1f} %): the model has probably collapsed{hint}")
 
 
 def write_timings(output, timings: dict[str, float]) -> None:
