@@ -17,12 +17,8 @@ far.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
-from pathlib import Path
-
-import numpy as np
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -33,24 +29,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--passes", type=int, default=3)
     args = ap.parse_args(argv)
 
-    from affineformer.evaluation import sfm
+    from sfm_focal_drift import load_run, pose_line  # this folder: the loader and line of that script
+
     from affineformer.sfm.database import import_pycolmap
     from affineformer.sfm.refine import filter_and_adjust
 
     pycolmap = import_pycolmap()
     pycolmap.logging.minloglevel = 2
-    model = Path(args.run) / "sparse" / "0"
-    if not model.is_dir():
-        print(f"error: no model at {model}", file=sys.stderr)
+    loaded = load_run(args.run, args.gt)
+    if loaded is None:
         return 2
-    doc = json.loads(Path(args.gt).expanduser().read_text())
-    gt = {n: np.array(T) for n, T in zip(doc["names"], doc["T_cw"], strict=True)}
+    model, doc, gt = loaded
 
     def report(rec, tag: str) -> None:
-        poses, stats = sfm.reconstruction_poses(rec)
-        s = sfm.summarize(sfm.pairwise_errors(gt, poses), len(poses), len(gt))
-        print(f"{tag:<34} AUC@5 {s['auc@5']:6.2f}  @10 {s['auc@10']:6.2f}  focal {stats['focal']:7.1f} px  "
-              f"points {stats['points']:6d}  reprojection {stats['reprojection_error']:.3f} px", flush=True)
+        print(pose_line(rec, gt, tag), flush=True)
 
     print(f"true focal length {float(doc['K'][0][0]):.1f} px")
     report(pycolmap.Reconstruction(str(model)), "as mapped (the defaults)")

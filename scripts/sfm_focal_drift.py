@@ -41,19 +41,14 @@ def main(argv: list[str] | None = None) -> int:
     from affineformer.sfm.refine import adjustment_options
 
     pycolmap = import_pycolmap()
-    model = Path(args.run) / "sparse" / "0"
-    if not model.is_dir():
-        print(f"error: no model at {model}", file=sys.stderr)
+    loaded = load_run(args.run, args.gt)
+    if loaded is None:
         return 2
-    doc = json.loads(Path(args.gt).expanduser().read_text())
-    gt = {n: np.array(T) for n, T in zip(doc["names"], doc["T_cw"], strict=True)}
+    model, doc, gt = loaded
     true_focal = float(doc["K"][0][0])
 
     def report(rec, tag: str) -> None:
-        poses, stats = sfm.reconstruction_poses(rec)
-        s = sfm.summarize(sfm.pairwise_errors(gt, poses), len(poses), len(gt))
-        print(f"{tag:<34} AUC@5 {s['auc@5']:6.2f}  @10 {s['auc@10']:6.2f}  focal {stats['focal']:7.1f} px  "
-              f"points {stats['points']:6d}  reprojection {stats['reprojection_error']:.3f} px")
+        print(pose_line(rec, gt, tag))
 
     def adjust(rec, intrinsics: bool) -> None:
         options = adjustment_options(fixed_intrinsics=not intrinsics)
@@ -116,6 +111,28 @@ def main(argv: list[str] | None = None) -> int:
             adjust(rec, intrinsics=True)
             report(rec, f"tracks {tag} deleted")
     return 0
+
+
+def load_run(run: str, gt_file: str) -> tuple[Path, dict, dict] | None:
+    """``RUN/sparse/0``, the sequence's ``gt.json`` and its poses by name; None (after a one-line
+    error) when the model is missing. Shared with ``sfm_final_filter.py``."""
+    model = Path(run) / "sparse" / "0"
+    if not model.is_dir():
+        print(f"error: no model at {model}", file=sys.stderr)
+        return None
+    doc = json.loads(Path(gt_file).expanduser().read_text())
+    return model, doc, {n: np.array(T) for n, T in zip(doc["names"], doc["T_cw"], strict=True)}
+
+
+def pose_line(rec, gt: dict, tag: str) -> str:
+    """One line of a model's pairwise AUC@5 / @10 against ``gt``, its focal length, points and mean
+    reprojection error."""
+    from affineformer.evaluation import sfm
+
+    poses, stats = sfm.reconstruction_poses(rec)
+    s = sfm.summarize(sfm.pairwise_errors(gt, poses), len(poses), len(gt))
+    return (f"{tag:<34} AUC@5 {s['auc@5']:6.2f}  @10 {s['auc@10']:6.2f}  focal {stats['focal']:7.1f} px  "
+            f"points {stats['points']:6d}  reprojection {stats['reprojection_error']:.3f} px")
 
 
 def track_errors(model: str, family: str, seed: int, n_frames: int, names: list[str]) -> dict[int, float]:

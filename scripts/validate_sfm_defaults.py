@@ -148,6 +148,8 @@ def verdict(base: dict, cand: dict, kind: str) -> tuple[bool, str]:
     saving = 1.0 - cand["seconds"] / base["seconds"] + eps
     accurate = gain >= MIN_GAIN
     fast = gain >= -SPEED_SLACK and saving >= MIN_SAVING
+    shrink = 1.0 - (100.0 - cand["auc@5"]) / max(100.0 - base["auc@5"], 1e-9) + eps  # of the deficit
+    deficit = f"the AUC@5 deficit {DEFICIT_SHARE:.0%} smaller (it shrinks {shrink:.0%})"
     if kind == "accuracy":
         ok, need = accurate, f"AUC@5 >= +{MIN_GAIN:g}"
     elif kind == "speed":
@@ -158,14 +160,10 @@ def verdict(base: dict, cand: dict, kind: str) -> tuple[bool, str]:
         ok = gain >= FREE_GAIN and cand["seconds"] <= (1.0 + FREE_TIME) * base["seconds"] + eps
         need = f"AUC@5 >= +{FREE_GAIN:g} and time at most {FREE_TIME:.0%} higher"
     elif kind == "deficit":  # a share of what is left to 100, so that saturated sequences can show a gain
-        shrink = 1.0 - (100.0 - cand["auc@5"]) / max(100.0 - base["auc@5"], 1e-9) + eps
         ok = shrink >= DEFICIT_SHARE and cand["seconds"] <= (1.0 + DEFICIT_TIME) * base["seconds"] + eps
-        need = (f"the AUC@5 deficit {DEFICIT_SHARE:.0%} smaller (it shrinks {shrink:.0%}) and time at most "
-                f"{DEFICIT_TIME:.0%} higher")
+        need = f"{deficit} and time at most {DEFICIT_TIME:.0%} higher"
     elif kind == "deficit-accuracy":  # round 14: that share at any time cost
-        shrink = 1.0 - (100.0 - cand["auc@5"]) / max(100.0 - base["auc@5"], 1e-9) + eps
-        ok = shrink >= DEFICIT_SHARE
-        need = f"the AUC@5 deficit {DEFICIT_SHARE:.0%} smaller (it shrinks {shrink:.0%})"
+        ok, need = shrink >= DEFICIT_SHARE, deficit
     elif kind == "either":  # passes as an accuracy or as a speed candidate
         ok = accurate or fast
         need = f"AUC@5 >= +{MIN_GAIN:g}, or AUC@5 >= -{SPEED_SLACK:g} and time >= {MIN_SAVING:.0%} lower"
