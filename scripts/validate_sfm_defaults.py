@@ -90,6 +90,9 @@ ROUNDS: dict[int, dict[str, tuple[list[str], str]]] = {
     14: {  # the mapping on the cameras' prior intrinsics, freed afterwards (round 13's street-788)
         "map-prior-intrinsics": (["--map-prior-intrinsics"], "deficit-accuracy"),
     },
+    15: {  # round 13's candidate on new sequences, with the collapse retry in the defaults
+        "final-max-error-0.3-passes-3": (["--final-max-error", "0.3", "--final-passes", "3"], "deficit"),
+    },
 }
 
 

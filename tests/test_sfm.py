@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import cv2  # noqa: F401  (imported before pycolmap, see affineformer.sfm.database.import_pycolmap)
 import numpy as np
 import pytest
@@ -561,9 +563,54 @@ def test_collapse_note_flags_street_788_and_not_the_healthy_models():
     assert collapse_note(0, 0, False) is None
 
 
+def test_collapse_retry_maps_again_on_the_prior_and_keeps_the_larger_model(tmp_path):
+    """``collapse_share`` (``reconstruct --retry-collapsed``): a healthy model (the box's exact matches)
+    is not mapped again at the default 3 %; forced (a share above the box's), the mapping runs again on
+    the prior intrinsics, and the model kept on disk is the one of the two mappings with more
+    registered images, then 3D points, with no leftover folder. ``collapsed`` flags street-788's
+    mapped model (2234 3D points for 393746 keypoints) and not street-791's (14601 of 110368)."""
+    from affineformer.commands.reconstruct import COLLAPSED_SHARE
+    from affineformer.sfm.database import ReconstructionSummary
+    from affineformer.sfm.pipeline import collapsed
+
+    pycolmap = import_pycolmap()
+    street = ReconstructionSummary(40, 40, 2234, 0.3, 1, None)
+    assert collapsed(street, 393746, COLLAPSED_SHARE)
+    assert not collapsed(dataclasses.replace(street, num_points3D=14601), 110368, COLLAPSED_SHARE)
+    assert not collapsed(dataclasses.replace(street, num_registered=0, num_points3D=0), 393746, 0.03)
+    images, names, cams, gt = box_with_matches(tmp_path)
+    pairs = make_pairs(names, "exhaustive")
+    runs = {}
+    cases = (("free", {}), ("prior", {"prior_intrinsics": True}),
+             ("healthy", {"collapse_share": COLLAPSED_SHARE}), ("forced", {"collapse_share": 0.9}))
+    for name, kwargs in cases:
+        out = tmp_path / name
+        match_pairs(pairs, gt, out / "matches", "gt", progress=False)
+        timings = {}
+        merged, _, summary = reconstruct_from_cache(pairs, images, out, "gt", camera_mode="single",
+                                                    num_threads=1, timings=timings, **kwargs)
+        runs[name] = (summary, timings)
+    n_kp = sum(len(k) for k in merged.keypoints.values())
+    free, prior = runs["free"][0], runs["prior"][0]
+    assert free.num_points3D >= COLLAPSED_SHARE * n_kp > 0  # healthy: no retry
+    assert "mapping_prior_retry" not in runs["healthy"][1]
+    assert runs["healthy"][0].num_points3D == free.num_points3D and not runs["healthy"][0].prior_intrinsics
+    forced, timings = runs["forced"]
+    assert "mapping_prior_retry" in timings and free.num_points3D < 0.9 * n_kp
+    best = max((free, prior), key=lambda s: (s.num_registered, s.num_points3D))
+    assert (forced.num_registered, forced.num_points3D) == (best.num_registered, best.num_points3D)
+    assert forced.prior_intrinsics == (best is prior) and forced.path == tmp_path / "forced" / "sparse" / "0"
+    rec = pycolmap.Reconstruction(str(forced.path))
+    assert rec.num_points3D() == forced.num_points3D and rec.num_reg_images() == 4
+    assert sorted(p.name for p in (tmp_path / "forced").glob("sparse*")) == ["sparse"]
+    est = np.array([rec.find_image_with_name(n).projection_center() for n in names])
+    assert _umeyama_residual(est, np.array([-R.T @ t for R, t in cams])) < 0.02
+
+
 def test_reconstruct_warns_of_a_collapsed_model(tmp_path, capsys, monkeypatch):
     """The warning reaches the run's stderr (the box's model is healthy, so the share is raised to
-    flag it) and the run still succeeds with its model."""
+    flag it, which also makes the run map again on the prior and say so) and the run still succeeds
+    with its model; with the retry off (``--retry-collapsed 0``) the warning names the options."""
     from affineformer import cli
     from affineformer.commands import reconstruct
     from affineformer.commands.reconstruct import matcher_settings, settle_options
@@ -577,10 +624,15 @@ def test_reconstruct_warns_of_a_collapsed_model(tmp_path, capsys, monkeypatch):
     match_pairs(make_pairs(names, "exhaustive"), gt, out / "matches", matcher_settings(args), progress=False)
     assert cli.main(argv) == 0
     assert "collapsed" not in capsys.readouterr().err
-    monkeypatch.setattr(reconstruct, "COLLAPSED_SHARE", 2.0)
+    monkeypatch.setattr(reconstruct, "COLLAPSED_SHARE", 0.9)
     assert cli.main(argv) == 0
     captured = capsys.readouterr()
     assert "the model has probably collapsed" in captured.err and "registered 4/4 images" in captured.out
+    assert "mapped again on the prior intrinsics (--retry-collapsed)" in captured.out
+    assert "--map-prior-intrinsics" not in captured.err  # the retry already did what it would advise
+    assert cli.main([*argv, "--retry-collapsed", "0"]) == 0
+    captured = capsys.readouterr()
+    assert "--map-prior-intrinsics" in captured.err and "mapped again" not in captured.out
 
 
 def test_reconstruct_camera_params_reach_the_model(tmp_path):
@@ -739,6 +791,12 @@ def test_reconstruct_defaults_of_the_sfm_rounds():
     from affineformer.commands.reconstruct import MAP_PRIOR_INTRINSICS
 
     assert MAP_PRIOR_INTRINSICS is False and args.map_prior_intrinsics is MAP_PRIOR_INTRINSICS  # round 14
+    from affineformer.commands.reconstruct import COLLAPSED_SHARE
+
+    assert COLLAPSED_SHARE == 0.03 and args.retry_collapsed == COLLAPSED_SHARE  # the collapse retry
+    ns = cli.build_parser().parse_args(["reconstruct", "a", "b", "--retry-collapsed", "1.5"])
+    with pytest.raises(UserError, match="--retry-collapsed"):
+        settle_options(ns)
     for bad in (["--final-max-error", "1.5"], ["--final-max-error", "-0.5"],
                 ["--final-max-error", "0.5", "--refine-tracks", "0"], ["--final-passes", "0"]):
         ns = cli.build_parser().parse_args(["reconstruct", "a", "b", *bad])

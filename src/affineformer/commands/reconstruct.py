@@ -58,6 +58,12 @@ FINAL_MAX_ERROR = 0.0
 FINAL_PASSES = 1
 #: map with the cameras' prior intrinsics fixed, then free them (docs/design.md "SfM defaults", round 14).
 MAP_PRIOR_INTRINSICS = False
+#: a mapped model with fewer 3D points than this share of the merged keypoints has probably collapsed:
+#: validation sequence street-788 maps 0.6 % (focal length 345 px against 604); the healthy models
+#: of rounds 13 and 14 and of two development sequences, 13-17 % (docs/design.md "SfM defaults",
+#: round 14). Below it ``reconstruct`` maps once more on the prior intrinsics (``--retry-collapsed``;
+#: docs/design.md "The collapse retry") and warns if the model it keeps is still below it.
+COLLAPSED_SHARE = 0.03
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -122,6 +128,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="if the mapping registers no image (low parallax: no initial pair reaches COLMAP's 16, 8 or 4 "
         "degrees of triangulation angle), map once more with the initial pair's bound started at DEG; the "
         f"mapper halves it twice (default {RETRY_INIT_ANGLE:g}: 4, 2, 1; 0: no retry)",
+    )
+    p.add_argument(
+        "--retry-collapsed", type=float, default=COLLAPSED_SHARE, metavar="SHARE",
+        help="if the mapped model has fewer 3D points than SHARE of the merged keypoints (a collapse: the "
+        "focal length drifted while few views were registered), map once more with the prior intrinsics "
+        "fixed, then freed, and keep the model with more images, then points (as --map-prior-intrinsics "
+        f"does; default {COLLAPSED_SHARE:g}; 0: no retry)",
     )
     add_matcher_arguments(
         p, MIN_CONFIDENCE, ", chosen on validation sequences, docs/design.md 'SfM defaults'; applied to the "
@@ -256,6 +269,8 @@ def settle_options(args: argparse.Namespace) -> None:
         raise UserError(f"--min-matches must be at least 1, got {args.min_matches}")
     from ..sfm.database import COLMAP_INIT_MIN_TRI_ANGLE
 
+    if not 0.0 <= args.retry_collapsed <= 1.0:
+        raise UserError(f"--retry-collapsed must be a share in [0, 1], got {args.retry_collapsed:g}")
     if not 0.0 <= args.retry_init_angle < COLMAP_INIT_MIN_TRI_ANGLE:
         raise UserError(
             f"--retry-init-angle must be at least 0 and below COLMAP's {COLMAP_INIT_MIN_TRI_ANGLE:g} "
@@ -330,6 +345,7 @@ def run(args: argparse.Namespace) -> int:
             retry_init_angle=args.retry_init_angle or None,
             camera_params=getattr(args, "camera_params", None),
             prior_intrinsics=args.map_prior_intrinsics,
+            collapse_share=args.retry_collapsed or None,
         )
     if args.export_hloc is not None:
         from ..sfm.hloc_io import write_hloc
@@ -353,8 +369,15 @@ def run(args: argparse.Namespace) -> int:
             f"the first mapping registered nothing (low parallax?); mapped again with the initial pair's "
             f"triangulation angle from {summary.init_min_tri_angle:g} degrees (--retry-init-angle)"
         )
+    if "mapping_prior_retry" in timings:
+        kept = ("kept the new model" if summary.prior_intrinsics else
+                "the first model had as many images and points; kept it")
+        share = 100 * args.retry_collapsed
+        print(f"the first mapped model looked collapsed (fewer 3D points than {share:g} % of the merged "
+              f"keypoints); mapped again on the prior intrinsics (--retry-collapsed): {kept}")
     print(f"{summary}; model in {summary.path}")
-    given = args.map_prior_intrinsics or getattr(args, "camera_params", None) is not None
+    given = (args.map_prior_intrinsics or "mapping_prior_retry" in timings
+             or getattr(args, "camera_params", None) is not None)
     note = collapse_note(summary.num_points3D, n_kp, given)
     if note:
         print(note, file=sys.stderr)
@@ -366,12 +389,6 @@ def run(args: argparse.Namespace) -> int:
     write_timings(output, timings)
     print("seconds: " + ", ".join(f"{k} {v:.1f}" for k, v in timings.items()))
     return 0
-
-
-#: a mapped model with fewer 3D points than this share of the merged keypoints has probably collapsed:
-#: validation sequence street-788 maps 0.6 % (focal length 345 px against 604); the healthy models
-#: of rounds 13 and 14 and of two development sequences, 13-17 % (docs/design.md "SfM defaults", round 14)
-COLLAPSED_SHARE = 0.03
 
 
 def collapse_note(points3D: int, keypoints: int, intrinsics_given: bool) -> str | None:

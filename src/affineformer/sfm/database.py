@@ -60,6 +60,8 @@ class ReconstructionSummary:
     path: Path | None
     #: the initial pair's triangulation-angle bound (degrees) of the mapping that gave this model
     init_min_tri_angle: float = COLMAP_INIT_MIN_TRI_ANGLE
+    #: whether the mapping kept the cameras' prior intrinsics fixed and freed them afterwards
+    prior_intrinsics: bool = False
 
     def __str__(self) -> str:
         return (
@@ -234,7 +236,9 @@ def run_mapping(
         shutil.rmtree(work, ignore_errors=True)
 
     if not ranked:
-        return ReconstructionSummary(num_images, 0, 0, float("nan"), 0, None, float(init_min_tri_angle))
+        return ReconstructionSummary(
+            num_images, 0, 0, float("nan"), 0, None, float(init_min_tri_angle), release_intrinsics
+        )
     best = ranked[0]
     return ReconstructionSummary(
         num_images=num_images,
@@ -244,4 +248,5 @@ def run_mapping(
         num_models=len(ranked),
         path=output_dir / "0",
         init_min_tri_angle=float(init_min_tri_angle),
+        prior_intrinsics=release_intrinsics and not fixed_intrinsics,
     )

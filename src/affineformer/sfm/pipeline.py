@@ -15,9 +15,12 @@ leaves only complete cache files and resumes where it stopped.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import logging
+import os
+import shutil
 import time
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
@@ -137,6 +140,7 @@ def reconstruct_from_cache(
     retry_init_angle: float | None = None,
     camera_params: tuple[float, ...] | None = None,
     prior_intrinsics: bool = False,
+    collapse_share: float | None = None,
 ) -> tuple[MergedMatches, int, ReconstructionSummary]:
     """Merge the cached pairs with at least ``min_matches`` matches of confidence ``min_confidence``
     or more, write and verify the database, map.
@@ -157,6 +161,10 @@ def reconstruct_from_cache(
     camera, kept fixed in the mapping (:func:`~affineformer.sfm.database.write_database`).
     ``prior_intrinsics``: map with the cameras' prior intrinsics fixed, then free them in one bundle
     adjustment (:func:`~affineformer.sfm.database.run_mapping`'s ``release_intrinsics``).
+    ``collapse_share``: if the mapped model (free intrinsics) has fewer 3D points than this share of
+    the merged keypoints, map once more on the prior intrinsics (as ``prior_intrinsics`` does) and
+    keep the model with more registered images, then more 3D points (:func:`collapsed`; None: no
+    retry; timing ``mapping_prior_retry``).
 
     Returns:
         (MergedMatches, number of verified pairs, ReconstructionSummary).
@@ -209,7 +217,34 @@ def reconstruct_from_cache(
             fixed_intrinsics=camera_params is not None, release_intrinsics=prior_intrinsics,
         )
         clock.lap("mapping_retry")
+    n_keypoints = sum(len(kp) for kp in merged.keypoints.values())
+    if (collapse_share and camera_params is None and not prior_intrinsics
+            and collapsed(summary, n_keypoints, collapse_share)):
+        logger.info("the model has %d 3D points for %d keypoints: mapping again on the prior intrinsics",
+                    summary.num_points3D, n_keypoints)
+        sparse, again = output_dir / "sparse", output_dir / "sparse-prior"
+        retry = run_mapping(
+            database, image_dir, again, num_threads=num_threads, max_error=max_error,
+            global_ba_growth=growth, init_min_tri_angle=summary.init_min_tri_angle, release_intrinsics=True,
+        )
+        if (retry.num_registered, retry.num_points3D) > (summary.num_registered, summary.num_points3D):
+            old = output_dir / "sparse-free"
+            shutil.rmtree(old, ignore_errors=True)
+            os.replace(sparse, old)
+            os.replace(again, sparse)
+            shutil.rmtree(old)
+            summary = dataclasses.replace(retry, path=sparse / "0")
+        else:
+            shutil.rmtree(again)
+        clock.lap("mapping_prior_retry")
     return merged, verified, summary
+
+
+def collapsed(summary: ReconstructionSummary, keypoints: int, share: float) -> bool:
+    """Whether a mapped model has probably collapsed: it registered images but has fewer 3D points
+    than ``share`` of the ``keypoints`` merged for it (a focal length that drifted while few views were
+    registered; docs/design.md "SfM defaults", round 14 and the collapse retry)."""
+    return summary.num_registered > 0 and keypoints > 0 and summary.num_points3D < share * keypoints
 
 
 def confident(pm: PairMatches, min_confidence: float) -> PairMatches:
