@@ -152,7 +152,7 @@ def verdict(base: dict, cand: dict, kind: str) -> tuple[bool, str]:
     accurate = gain >= MIN_GAIN
     fast = gain >= -SPEED_SLACK and saving >= MIN_SAVING
     shrink = 1.0 - (100.0 - cand["auc@5"]) / max(100.0 - base["auc@5"], 1e-9) + eps  # of the deficit
-    deficit = f"the AUC@5 deficit {DEFICIT_SHARE:.0%} smaller (it shrinks {shrink:.0%})"
+    deficit = f"the AUC@5 deficit {DEFICIT_SHARE:.0%} smaller (it shrinks {shrink:.1%})"
     if kind == "accuracy":
         ok, need = accurate, f"AUC@5 >= +{MIN_GAIN:g}"
     elif kind == "speed":

@@ -597,6 +597,7 @@ def test_collapse_retry_maps_again_on_the_prior_and_keeps_the_larger_model(tmp_p
     assert runs["healthy"][0].num_points3D == free.num_points3D and not runs["healthy"][0].prior_intrinsics
     forced, timings = runs["forced"]
     assert "mapping_prior_retry" in timings and free.num_points3D < 0.9 * n_kp
+    assert forced.collapsed_points3D == free.num_points3D and runs["healthy"][0].collapsed_points3D is None
     best = max((free, prior), key=lambda s: (s.num_registered, s.num_points3D))
     assert (forced.num_registered, forced.num_points3D) == (best.num_registered, best.num_points3D)
     assert forced.prior_intrinsics == (best is prior) and forced.path == tmp_path / "forced" / "sparse" / "0"
@@ -628,7 +629,7 @@ def test_reconstruct_warns_of_a_collapsed_model(tmp_path, capsys, monkeypatch):
     assert cli.main(argv) == 0
     captured = capsys.readouterr()
     assert "the model has probably collapsed" in captured.err and "registered 4/4 images" in captured.out
-    assert "mapped again on the prior intrinsics (--retry-collapsed)" in captured.out
+    assert "below --retry-collapsed's 90 %); mapped again on the prior intrinsics" in captured.out
     assert "--map-prior-intrinsics" not in captured.err  # the retry already did what it would advise
     assert cli.main([*argv, "--retry-collapsed", "0"]) == 0
     captured = capsys.readouterr()

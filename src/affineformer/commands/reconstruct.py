@@ -369,14 +369,15 @@ def run(args: argparse.Namespace) -> int:
             f"the first mapping registered nothing (low parallax?); mapped again with the initial pair's "
             f"triangulation angle from {summary.init_min_tri_angle:g} degrees (--retry-init-angle)"
         )
-    if "mapping_prior_retry" in timings:
+    if summary.collapsed_points3D is not None:
         kept = ("kept the new model" if summary.prior_intrinsics else
                 "the first model had as many images and points; kept it")
-        share = 100 * args.retry_collapsed
-        print(f"the first mapped model looked collapsed (fewer 3D points than {share:g} % of the merged "
-              f"keypoints); mapped again on the prior intrinsics (--retry-collapsed): {kept}")
+        print(f"the first mapped model looked collapsed ({summary.collapsed_points3D} 3D points, "
+              f"{100.0 * summary.collapsed_points3D / n_kp:.1f} % of the merged keypoints, below "
+              f"--retry-collapsed's {100 * args.retry_collapsed:g} %); mapped again on the prior "
+              f"intrinsics: {kept}")
     print(f"{summary}; model in {summary.path}")
-    given = (args.map_prior_intrinsics or "mapping_prior_retry" in timings
+    given = (args.map_prior_intrinsics or summary.collapsed_points3D is not None
              or getattr(args, "camera_params", None) is not None)
     note = collapse_note(summary.num_points3D, n_kp, given)
     if note:

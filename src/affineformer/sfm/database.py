@@ -62,6 +62,8 @@ class ReconstructionSummary:
     init_min_tri_angle: float = COLMAP_INIT_MIN_TRI_ANGLE
     #: whether the mapping kept the cameras' prior intrinsics fixed and freed them afterwards
     prior_intrinsics: bool = False
+    #: 3D points of the free mapping when the collapse retry mapped again (None: no retry ran)
+    collapsed_points3D: int | None = None
 
     def __str__(self) -> str:
         return (

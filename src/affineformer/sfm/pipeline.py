@@ -164,7 +164,7 @@ def reconstruct_from_cache(
     ``collapse_share``: if the mapped model (free intrinsics) has fewer 3D points than this share of
     the merged keypoints, map once more on the prior intrinsics (as ``prior_intrinsics`` does) and
     keep the model with more registered images, then more 3D points (:func:`collapsed`; None: no
-    retry; timing ``mapping_prior_retry``).
+    retry; timing ``mapping_prior_retry``; the summary's ``collapsed_points3D`` says it ran).
 
     Returns:
         (MergedMatches, number of verified pairs, ReconstructionSummary).
@@ -233,9 +233,10 @@ def reconstruct_from_cache(
             os.replace(sparse, old)
             os.replace(again, sparse)
             shutil.rmtree(old)
-            summary = dataclasses.replace(retry, path=sparse / "0")
+            summary = dataclasses.replace(retry, path=sparse / "0", collapsed_points3D=summary.num_points3D)
         else:
             shutil.rmtree(again)
+            summary = dataclasses.replace(summary, collapsed_points3D=summary.num_points3D)
         clock.lap("mapping_prior_retry")
     return merged, verified, summary
 
