@@ -11,7 +11,10 @@ For each bound, a fresh copy of ``RUN/sparse/0`` is filtered and bundle-adjusted
 (:func:`affineformer.sfm.refine.filter_and_adjust`, one pass per call: what ``passes=N`` computes
 until a pass removes nothing, where it stops); after each pass: pairwise AUC@5 / @10, the focal
 length, 3D points, the mean reprojection error, observations removed by that pass and the seconds so
-far.
+far. With ``--robust KIND:SCALE`` (pycolmap's loss function names, the scale in px: ``cauchy:0.25``)
+every bound starts from a copy given one bundle adjustment with that robust loss first (the
+refinement's adjustments use the squared loss), reported as its own line (a bound of 0 reports it
+alone).
 """
 
 from __future__ import annotations
@@ -27,12 +30,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("gt", help="the sequence's gt.json")
     ap.add_argument("--bounds", default="0.5,0.3", help="comma-separated final bounds (px)")
     ap.add_argument("--passes", type=int, default=3)
+    ap.add_argument("--robust", default=None, metavar="KIND:SCALE",
+                    help="one robust bundle adjustment before the filter (e.g. cauchy:0.25)")
     args = ap.parse_args(argv)
 
     from sfm_focal_drift import load_run, pose_line  # this folder: the loader and line of that script
 
     from affineformer.sfm.database import import_pycolmap
-    from affineformer.sfm.refine import filter_and_adjust
+    from affineformer.sfm.refine import adjustment_options, filter_and_adjust
 
     pycolmap = import_pycolmap()
     pycolmap.logging.minloglevel = 2
@@ -40,6 +45,17 @@ def main(argv: list[str] | None = None) -> int:
     if loaded is None:
         return 2
     model, doc, gt = loaded
+    robust = None
+    if args.robust:
+        kind, _, scale = args.robust.partition(":")
+        loss = getattr(pycolmap.LossFunctionType, kind.upper(), None)
+        if loss is None or not scale:
+            print(f"error: --robust wants KIND:SCALE with a pycolmap loss (cauchy, soft_l1, huber), got "
+                  f"{args.robust}", file=sys.stderr)
+            return 2
+        robust = adjustment_options()
+        robust.ceres.loss_function_type, robust.ceres.loss_function_scale = loss, float(scale)
+        robust.ceres.solver_options.num_threads = 1
 
     def report(rec, tag: str) -> None:
         print(pose_line(rec, gt, tag), flush=True)
@@ -49,7 +65,10 @@ def main(argv: list[str] | None = None) -> int:
     for bound in (float(b) for b in args.bounds.split(",")):
         rec = pycolmap.Reconstruction(str(model))
         t = time.perf_counter()
-        for k in range(args.passes):
+        if robust is not None:
+            pycolmap.bundle_adjustment(rec, robust)
+            report(rec, f"{args.robust} adjustment, {time.perf_counter() - t:.0f} s")
+        for k in range(args.passes if bound > 0 else 0):
             removed = filter_and_adjust(rec, bound)
             report(rec, f"{bound:g} px, pass {k + 1}: -{removed}, {time.perf_counter() - t:.0f} s")
     return 0

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import cv2  # noqa: F401  (imported before pycolmap, see affineformer.sfm.database.import_pycolmap)
 import numpy as np
 import pytest
@@ -570,14 +568,11 @@ def test_collapse_retry_maps_again_on_the_prior_and_keeps_the_larger_model(tmp_p
     registered images, then 3D points, with no leftover folder. ``collapsed`` flags street-788's
     mapped model (2234 3D points for 393746 keypoints) and not street-791's (14601 of 110368)."""
     from affineformer.commands.reconstruct import COLLAPSED_SHARE
-    from affineformer.sfm.database import ReconstructionSummary
     from affineformer.sfm.pipeline import collapsed
 
     pycolmap = import_pycolmap()
-    street = ReconstructionSummary(40, 40, 2234, 0.3, 1, None)
-    assert collapsed(street, 393746, COLLAPSED_SHARE)
-    assert not collapsed(dataclasses.replace(street, num_points3D=14601), 110368, COLLAPSED_SHARE)
-    assert not collapsed(dataclasses.replace(street, num_registered=0, num_points3D=0), 393746, 0.03)
+    assert collapsed(2234, 393746, COLLAPSED_SHARE) and not collapsed(14601, 110368, COLLAPSED_SHARE)
+    assert not collapsed(0, 0, COLLAPSED_SHARE)
     images, names, cams, gt = box_with_matches(tmp_path)
     pairs = make_pairs(names, "exhaustive")
     runs = {}

@@ -59,10 +59,11 @@ FINAL_PASSES = 1
 #: map with the cameras' prior intrinsics fixed, then free them (docs/design.md "SfM defaults", round 14).
 MAP_PRIOR_INTRINSICS = False
 #: a mapped model with fewer 3D points than this share of the merged keypoints has probably collapsed:
-#: validation sequence street-788 maps 0.6 % (focal length 345 px against 604); the healthy models
-#: of rounds 13 and 14 and of two development sequences, 13-17 % (docs/design.md "SfM defaults",
-#: round 14). Below it ``reconstruct`` maps once more on the prior intrinsics (``--retry-collapsed``;
-#: docs/design.md "The collapse retry") and warns if the model it keeps is still below it.
+#: validation sequence street-788 maps 0.6 % (focal length 345 px against 604); the 14 other free
+#: mappings of rounds 13 and 14, two development sequences and the collapse scan, 12.5-16.5 %
+#: (docs/design.md "SfM defaults", round 14). Below it ``reconstruct`` maps once more on the prior
+#: intrinsics (``--retry-collapsed``; docs/design.md "The collapse retry") and warns if the model it
+#: keeps is still below it.
 COLLAPSED_SHARE = 0.03
 
 
@@ -395,7 +396,9 @@ def run(args: argparse.Namespace) -> int:
 def collapse_note(points3D: int, keypoints: int, intrinsics_given: bool) -> str | None:
     """The warning ``reconstruct`` prints when the mapped model has fewer than :data:`COLLAPSED_SHARE`
     3D points per merged keypoint (None otherwise), with what to try unless the run already did."""
-    if keypoints <= 0 or points3D >= COLLAPSED_SHARE * keypoints:
+    from ..sfm.pipeline import collapsed
+
+    if not collapsed(points3D, keypoints, COLLAPSED_SHARE):
         return None
     hint = "" if intrinsics_given else (
         "; the focal length may have drifted in the mapping: try --map-prior-intrinsics, or give the "

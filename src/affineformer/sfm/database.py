@@ -237,10 +237,10 @@ def run_mapping(
     finally:
         shutil.rmtree(work, ignore_errors=True)
 
+    prior = release_intrinsics and not fixed_intrinsics
     if not ranked:
-        return ReconstructionSummary(
-            num_images, 0, 0, float("nan"), 0, None, float(init_min_tri_angle), release_intrinsics
-        )
+        return ReconstructionSummary(num_images, 0, 0, float("nan"), 0, None, float(init_min_tri_angle),
+                                     prior)
     best = ranked[0]
     return ReconstructionSummary(
         num_images=num_images,
@@ -250,5 +250,5 @@ def run_mapping(
         num_models=len(ranked),
         path=output_dir / "0",
         init_min_tri_angle=float(init_min_tri_angle),
-        prior_intrinsics=release_intrinsics and not fixed_intrinsics,
+        prior_intrinsics=prior,
     )

@@ -218,8 +218,8 @@ def reconstruct_from_cache(
         )
         clock.lap("mapping_retry")
     n_keypoints = sum(len(kp) for kp in merged.keypoints.values())
-    if (collapse_share and camera_params is None and not prior_intrinsics
-            and collapsed(summary, n_keypoints, collapse_share)):
+    if (collapse_share and camera_params is None and not prior_intrinsics and summary.num_registered > 0
+            and collapsed(summary.num_points3D, n_keypoints, collapse_share)):
         logger.info("the model has %d 3D points for %d keypoints: mapping again on the prior intrinsics",
                     summary.num_points3D, n_keypoints)
         sparse, again = output_dir / "sparse", output_dir / "sparse-prior"
@@ -241,11 +241,11 @@ def reconstruct_from_cache(
     return merged, verified, summary
 
 
-def collapsed(summary: ReconstructionSummary, keypoints: int, share: float) -> bool:
-    """Whether a mapped model has probably collapsed: it registered images but has fewer 3D points
-    than ``share`` of the ``keypoints`` merged for it (a focal length that drifted while few views were
-    registered; docs/design.md "SfM defaults", round 14 and the collapse retry)."""
-    return summary.num_registered > 0 and keypoints > 0 and summary.num_points3D < share * keypoints
+def collapsed(points3D: int, keypoints: int, share: float) -> bool:
+    """Whether a mapped model has probably collapsed: fewer 3D points than ``share`` of the
+    ``keypoints`` merged for it (a focal length that drifted while few views were registered;
+    docs/design.md "SfM defaults", round 14 and the collapse retry)."""
+    return keypoints > 0 and points3D < share * keypoints
 
 
 def confident(pm: PairMatches, min_confidence: float) -> PairMatches:
