@@ -37,7 +37,7 @@ def main(argv: list[str] | None = None) -> int:
     from sfm_focal_drift import load_run, pose_line  # this folder: the loader and line of that script
 
     from affineformer.sfm.database import import_pycolmap
-    from affineformer.sfm.refine import adjustment_options, filter_and_adjust
+    from affineformer.sfm.refine import filter_and_adjust, robust_adjust
 
     pycolmap = import_pycolmap()
     pycolmap.logging.minloglevel = 2
@@ -47,15 +47,13 @@ def main(argv: list[str] | None = None) -> int:
     model, doc, gt = loaded
     robust = None
     if args.robust:
-        kind, _, scale = args.robust.partition(":")
-        loss = getattr(pycolmap.LossFunctionType, kind.upper(), None)
-        if loss is None or not scale:
-            print(f"error: --robust wants KIND:SCALE with a pycolmap loss (cauchy, soft_l1, huber), got "
-                  f"{args.robust}", file=sys.stderr)
+        from affineformer.commands.reconstruct import robust_loss
+
+        try:
+            robust = robust_loss(args.robust)
+        except argparse.ArgumentTypeError as exc:
+            print(f"error: --robust: {exc}", file=sys.stderr)
             return 2
-        robust = adjustment_options()
-        robust.ceres.loss_function_type, robust.ceres.loss_function_scale = loss, float(scale)
-        robust.ceres.solver_options.num_threads = 1
 
     def report(rec, tag: str) -> None:
         print(pose_line(rec, gt, tag), flush=True)
@@ -66,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
         rec = pycolmap.Reconstruction(str(model))
         t = time.perf_counter()
         if robust is not None:
-            pycolmap.bundle_adjustment(rec, robust)
+            robust_adjust(rec, *robust, num_threads=1)
             report(rec, f"{args.robust} adjustment, {time.perf_counter() - t:.0f} s")
         for k in range(args.passes if bound > 0 else 0):
             removed = filter_and_adjust(rec, bound)

@@ -93,6 +93,11 @@ ROUNDS: dict[int, dict[str, tuple[list[str], str]]] = {
     15: {  # round 13's candidate on new sequences, with the collapse retry in the defaults
         "final-max-error-0.3-passes-3": (["--final-max-error", "0.3", "--final-passes", "3"], "deficit"),
     },
+    16: {  # a robust adjustment of the final model before round 13's filter (outdoor sequences)
+        "final-robust-cauchy-0.25-filter-0.3-passes-3": (
+            ["--final-robust", "cauchy:0.25", "--final-max-error", "0.3", "--final-passes", "3"],
+            "deficit-accuracy"),
+    },
 }
 
 
@@ -119,7 +124,7 @@ AFTER_MAPPING = {"--refine-tracks", "--extend-tracks", "--no-extend-tracks", "--
                  "--refine-passes"}
 #: reconstruct options that act on the final model alone: with ``--from-final`` a run differing from the
 #: defaults only in these applies them to a copy of the defaults' final model of an earlier run.
-AFTER_REFINEMENT = {"--final-max-error", "--final-passes"}
+AFTER_REFINEMENT = {"--final-max-error", "--final-passes", "--final-robust"}
 MIN_GAIN = 1.0        # accuracy: pooled AUC@5 at least this much higher
 SPEED_SLACK = 0.5     # speed: pooled AUC@5 at most this much lower
 MIN_SAVING = 0.10     # speed: end-to-end time at least this share lower
@@ -265,7 +270,7 @@ def final_variant(seq, source: Path, work: Path, options: list[str], pairs: str 
     from affineformer.commands.reconstruct import colmap_log, settle_options
     from affineformer.evaluation import sfm
     from affineformer.sfm.database import import_pycolmap
-    from affineformer.sfm.refine import filter_and_adjust
+    from affineformer.sfm.refine import filter_and_adjust, robust_adjust
 
     if work.exists():
         shutil.rmtree(work)
@@ -277,8 +282,10 @@ def final_variant(seq, source: Path, work: Path, options: list[str], pairs: str 
     settle_options(args)
     rec = import_pycolmap().Reconstruction(str(source / "sparse" / "0"))
     t = time.perf_counter()
-    if args.final_max_error:
-        with colmap_log(verbose=False):
+    with colmap_log(verbose=False):  # as reconstruct's refine_model: the robust adjustment, then the filter
+        if args.final_robust:
+            robust_adjust(rec, *args.final_robust)
+        if args.final_max_error:
             filter_and_adjust(rec, args.final_max_error, passes=args.final_passes)
     seconds = time.perf_counter() - t
     (work / "sparse" / "0").mkdir(parents=True)

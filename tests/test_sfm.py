@@ -435,6 +435,48 @@ def test_filter_and_adjust_passes_repeat_until_nothing_crosses_the_bound(tmp_pat
     assert observations(settled) == left  # settled: nothing beyond the bound
 
 
+def test_robust_adjust_keeps_the_box_cameras_where_wrong_observations_bend_the_squared_loss(tmp_path):
+    """``sfm.refine.robust_adjust`` (``reconstruct --final-robust``): a tenth of the box model's
+    observations moved about 4 px bend a squared-loss bundle adjustment (the focal length more than
+    3 px off the true 384); one Cauchy adjustment at 0.25 px from the same model keeps the focal length
+    within 1 px and the camera centres where they were. A loss it does not know is refused."""
+    import pycolmap
+
+    from affineformer.sfm.refine import adjustment_options, robust_adjust
+
+    images, names, cams, gt = box_with_matches(tmp_path)
+    out = tmp_path / "out"
+    pairs = make_pairs(names, "exhaustive")
+    match_pairs(pairs, gt, out / "matches", "gt", progress=False)
+    _, _, summary = reconstruct_from_cache(pairs, images, out, "gt", camera_mode="single", num_threads=1)
+    true = np.array([-R.T @ t for R, t in cams])
+
+    def corrupted():
+        rec, rng, moved = pycolmap.Reconstruction(str(summary.path)), np.random.default_rng(0), 0
+        for image in rec.images.values():
+            for k in range(len(image.points2D)):
+                if image.points2D[k].has_point3D() and rng.random() < 0.1:
+                    image.points2D[k].xy = image.points2D[k].xy + rng.normal(0.0, 4.0, 2)
+                    moved += 1
+        assert moved > 100
+        return rec
+
+    def focal_and_centres(rec) -> tuple[float, float]:
+        est = np.array([rec.find_image_with_name(n).projection_center() for n in names])
+        return float(next(iter(rec.cameras.values())).params[0]), _umeyama_residual(est, true)
+
+    squared = corrupted()
+    pycolmap.bundle_adjustment(squared, adjustment_options())
+    robust = corrupted()
+    robust_adjust(robust, "cauchy", 0.25, num_threads=1)
+    f_sq, c_sq = focal_and_centres(squared)
+    f_rb, c_rb = focal_and_centres(robust)
+    assert abs(f_sq - FOCAL) > 3.0  # the wrong observations do bend the squared loss
+    assert abs(f_rb - FOCAL) < 1.0 and c_rb < 0.001 < c_sq
+    with pytest.raises(ValueError, match="robust loss"):
+        robust_adjust(robust, "tukey", 0.25)
+
+
 def test_map_prior_intrinsics_is_the_fixed_mapping_then_one_free_adjustment(tmp_path):
     """``prior_intrinsics`` (``reconstruct --map-prior-intrinsics``): the mapper keeps COLMAP's prior
     (here the box's true intrinsics: 1.2 x the larger side, centred, no distortion) exactly, and the
@@ -790,6 +832,18 @@ def test_reconstruct_defaults_of_the_sfm_rounds():
     from affineformer.commands.reconstruct import COLLAPSED_SHARE
 
     assert COLLAPSED_SHARE == 0.03 and args.retry_collapsed == COLLAPSED_SHARE  # the collapse retry
+    from affineformer.commands.reconstruct import FINAL_ROBUST  # round 16
+
+    assert FINAL_ROBUST is None and args.final_robust is FINAL_ROBUST
+    given = cli.build_parser().parse_args(["reconstruct", "a", "b", "--final-robust", "cauchy:0.25"])
+    assert given.final_robust == ("cauchy", 0.25)
+    for bad in ("cauchy", "tukey:0.5", "cauchy:0", "cauchy:x"):
+        with pytest.raises(SystemExit):
+            cli.build_parser().parse_args(["reconstruct", "a", "b", "--final-robust", bad])
+    ns = cli.build_parser().parse_args(
+        ["reconstruct", "a", "b", "--final-robust", "huber:1", "--refine-tracks", "0"])
+    with pytest.raises(UserError, match="--final-robust"):
+        settle_options(ns)
     ns = cli.build_parser().parse_args(["reconstruct", "a", "b", "--retry-collapsed", "1.5"])
     with pytest.raises(UserError, match="--retry-collapsed"):
         settle_options(ns)

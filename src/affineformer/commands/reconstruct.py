@@ -56,6 +56,9 @@ FINAL_MAX_ERROR = 0.0
 #: passes of that filter and adjustment (each adjustment moves the model, and more observations can
 #: cross the bound; the passes stop early when one removes nothing; docs/design.md "SfM defaults", round 13).
 FINAL_PASSES = 1
+#: before that filter, one bundle adjustment of the final model with this robust loss and scale (px),
+#: ``(loss, scale)``; None: off (docs/design.md "SfM defaults", round 16).
+FINAL_ROBUST: tuple[str, float] | None = None
 #: map with the cameras' prior intrinsics fixed, then free them (docs/design.md "SfM defaults", round 14).
 MAP_PRIOR_INTRINSICS = False
 #: a mapped model with fewer 3D points than this share of the merged keypoints has probably collapsed:
@@ -197,6 +200,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         f"nothing (default {FINAL_PASSES}, docs/design.md 'SfM defaults' round 13)",
     )
     p.add_argument(
+        "--final-robust", type=robust_loss, default=FINAL_ROBUST, metavar="KIND:SCALE",
+        help="after the track refinement (and before --final-max-error), bundle-adjust the model once with "
+        "a robust loss (cauchy, soft_l1 or huber) at SCALE px, e.g. cauchy:0.25 (default off; "
+        "docs/design.md 'SfM defaults' round 16)",
+    )
+    p.add_argument(
         "--refine-passes", type=int, default=0, metavar="N",
         help="passes of the refiner per observation in the track refinement and extension (default 0: the "
         "weights' own number of refinement passes, as in matching); fewer is faster",
@@ -207,6 +216,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar and no COLMAP log")
     p.set_defaults(func=run)
+
+
+def robust_loss(text: str) -> tuple[str, float]:
+    """``--final-robust KIND:SCALE``: a loss of :data:`affineformer.sfm.refine.ROBUST_LOSSES` and its
+    scale in pixels."""
+    from ..sfm.refine import ROBUST_LOSSES
+
+    kind, _, scale = text.partition(":")
+    try:
+        value = float(scale)
+    except ValueError:
+        value = -1.0
+    if kind not in ROBUST_LOSSES or not value > 0:
+        raise argparse.ArgumentTypeError(
+            f"expected KIND:SCALE with KIND one of {', '.join(ROBUST_LOSSES)} and a positive scale in px, "
+            f"got {text!r}")
+    return kind, value
 
 
 def camera_params(text: str) -> tuple[float, float, float, float]:
@@ -258,6 +284,8 @@ def settle_options(args: argparse.Namespace) -> None:
         raise UserError(f"--final-passes must be 1 or more, got {args.final_passes}")
     if args.final_max_error and args.refine_tracks < 1:
         raise UserError("--final-max-error filters the refined tracks: give --refine-tracks 1 or more")
+    if args.final_robust and args.refine_tracks < 1:
+        raise UserError("--final-robust adjusts the refined tracks: give --refine-tracks 1 or more")
     if args.coarse_tracks and args.refine_tracks < 1:
         raise UserError("--coarse-tracks needs the track refinement (--refine-tracks 1 or more)")
     if args.quantum <= 0:
@@ -447,7 +475,7 @@ def refine_model(args: argparse.Namespace, images, model_path, match_fn=None, ma
 
     from ..io import unique_temp_path
     from ..sfm.database import import_pycolmap
-    from ..sfm.refine import MAX_SHIFT_PX, filter_and_adjust, refine_reconstruction
+    from ..sfm.refine import MAX_SHIFT_PX, filter_and_adjust, refine_reconstruction, robust_adjust
     from .match import build_matcher
 
     pycolmap = import_pycolmap()
@@ -462,10 +490,15 @@ def refine_model(args: argparse.Namespace, images, model_path, match_fn=None, ma
         extend_views=args.extend_views or None, passes=args.refine_passes or None, fixed_intrinsics=fixed,
     )
     final = ""
+    if args.final_robust:
+        loss, scale = args.final_robust
+        robust_adjust(rec, loss, scale, pycolmap.logging.minloglevel <= 0, fixed)
+        final = (f"; one {loss} adjustment at {scale:g} px, mean reprojection error "
+                 f"{rec.compute_mean_reprojection_error():.3f} px")
     if args.final_max_error:
         removed = filter_and_adjust(rec, args.final_max_error, pycolmap.logging.minloglevel <= 0, fixed,
                                     passes=args.final_passes)
-        final = (f"; {removed} observations off by more than {args.final_max_error:g} px removed "
+        final += (f"; {removed} observations off by more than {args.final_max_error:g} px removed "
                  f"({args.final_passes} pass{'es' if args.final_passes > 1 else ''} at most), mean "
                  f"reprojection error {rec.compute_mean_reprojection_error():.3f} px")
     tmp = unique_temp_path(model_path)

@@ -145,6 +145,29 @@ def adjustment_options(report: bool = False, fixed_intrinsics: bool = False):
     return options
 
 
+#: the robust losses of :func:`robust_adjust` (pycolmap's ``LossFunctionType`` names, lower case)
+ROBUST_LOSSES = ("cauchy", "soft_l1", "huber")
+
+
+def robust_adjust(
+    rec, loss: str, scale: float, report: bool = False, fixed_intrinsics: bool = False, num_threads: int = -1
+) -> None:
+    """One bundle adjustment of ``rec`` (pycolmap Reconstruction, in place) with a robust ``loss`` of
+    :data:`ROBUST_LOSSES` at ``scale`` pixels instead of the squared loss: residuals well beyond the
+    scale pull far less, so a few wrong observations of a track bend the model less
+    (``reconstruct --final-robust``; docs/design.md "SfM defaults", round 16). ``num_threads``: the
+    solver's (-1: all)."""
+    import pycolmap
+
+    if loss not in ROBUST_LOSSES or not scale > 0:
+        raise ValueError(f"robust loss not one of {ROBUST_LOSSES} or scale not positive: {loss}:{scale}")
+    options = adjustment_options(report, fixed_intrinsics)
+    options.ceres.loss_function_type = getattr(pycolmap.LossFunctionType, loss.upper())
+    options.ceres.loss_function_scale = float(scale)
+    options.ceres.solver_options.num_threads = int(num_threads)
+    pycolmap.bundle_adjustment(rec, options)
+
+
 def filter_and_adjust(
     rec, max_error: float, report: bool = False, fixed_intrinsics: bool = False, passes: int = 1
 ) -> int:
