@@ -55,12 +55,14 @@ def test_reconstruct_with_track_refinement(tmp_path, capsys):
     """``reconstruct --refine-tracks 1`` on 6 small rendered frames: the refinement moves most
     non-reference observations, bundle adjustment keeps every camera the mapping registered (6 here),
     and the benchmark reads the refined model (its poses against the ground truth)."""
-    # 256x192: at 192x144 the mapping registered 5 of 6 with bf16 matches and 2 of 6 with fp32 ones
-    # (which `precision auto` gives on a CPU without AMX); here 6 of 6 with either
+    # 256x192: at 192x144 the mapping registered 5 of 6 with bf16 matches and 2 of 6 with fp32 ones.
+    # fp32 pinned: bf16 matches differ with the CPU's kernels (AMX, AVX512-BF16); with those of an AMD
+    # Zen 4 (AVX512-BF16, no AMX) the mapping registered only 4 of 6 here
     seq = sfm.render_sequence("room", tmp_path / "cache", n_frames=6, size=(256, 192))
     # every match and COLMAP's 4 px bounds (reconstruct's 0.8 floor and 1 px bound, chosen at 640x480,
     # leave too few on frames this small to register 5: 3 of 6 at 1 px); every cell, whatever the default
-    options = ["--refine-tracks", "1", "--min-confidence", "0", "--max-error", "4", "--keypoint-stride", "1"]
+    options = ["--refine-tracks", "1", "--min-confidence", "0", "--max-error", "4", "--keypoint-stride", "1",
+               "--precision", "fp32"]
     poses, stats = sfm.run_affineformer(seq, tmp_path / "work", "sequential:2", options)
     out = capsys.readouterr().out
     line = next(ln for ln in out.splitlines() if ln.startswith("refined "))
@@ -89,9 +91,10 @@ def test_shared_mapping_refines_to_the_full_runs_model(load_script, tmp_path, ca
     script = load_script("validate_sfm_defaults")
     seq = sfm.render_sequence("room", tmp_path / "cache", n_frames=6, size=(256, 192))
     # the small frames' options of test_reconstruct_with_track_refinement, with the extension limited
-    options = ["--min-confidence", "0", "--max-error", "4", "--keypoint-stride", "1", "--extend-views", "2"]
+    options = ["--min-confidence", "0", "--max-error", "4", "--keypoint-stride", "1", "--precision", "fp32",
+               "--extend-views", "2"]
     run = script.mapping_run(options)
-    assert run == [*options[:6], "--refine-tracks", "0"]
+    assert run == [*options[:8], "--refine-tracks", "0"]
     match_dirs: dict = {}
     full = script.run_variant(seq, tmp_path / "full", options, match_dirs, pairs="sequential:2")
     mapped = (tmp_path / "mapped", *script.run_variant(seq, tmp_path / "mapped", run, match_dirs,
