@@ -125,6 +125,9 @@ AFTER_MAPPING = {"--refine-tracks", "--extend-tracks", "--no-extend-tracks", "--
 #: reconstruct options that act on the final model alone: with ``--from-final`` a run differing from the
 #: defaults only in these applies them to a copy of the defaults' final model of an earlier run.
 AFTER_REFINEMENT = {"--final-max-error", "--final-passes", "--final-robust"}
+#: the reconstruct options of a ``--from-final`` source run: the defaults without their final stages
+#: (round 16 made them defaults), so that the defaults and every candidate apply their own to one model
+FINAL_OFF = ["--final-robust", "off", "--final-max-error", "0"]
 MIN_GAIN = 1.0        # accuracy: pooled AUC@5 at least this much higher
 SPEED_SLACK = 0.5     # speed: pooled AUC@5 at most this much lower
 MIN_SAVING = 0.10     # speed: end-to-end time at least this share lower
@@ -261,9 +264,11 @@ def refine_variant(seq, mapped: tuple[Path, dict, float], work: Path, options: l
 def final_variant(seq, source: Path, work: Path, options: list[str], pairs: str = PAIRS
                   ) -> tuple[dict, dict, float]:
     """What ``reconstruct`` with ``options`` (differing from the defaults only in
-    :data:`AFTER_REFINEMENT`) computes, from the defaults' final model of an earlier run in ``source``
-    (``source/sparse/0``; its ``result.json`` or ``timings.json`` gives its seconds): a copy in
-    ``work``, the final filter and bundle adjustment. Returns (poses, stats, end-to-end seconds)."""
+    :data:`AFTER_REFINEMENT`; ``[]``: the defaults) computes, from the model of an earlier run in
+    ``source`` made with :data:`FINAL_OFF` (``source/sparse/0``, the defaults' model before their
+    final stages; its ``result.json`` or ``timings.json`` gives its seconds): a copy in ``work``, the
+    robust bundle adjustment, the final filter and bundle adjustment that ``options`` resolve to.
+    Returns (poses, stats, end-to-end seconds)."""
     import time
 
     from affineformer.cli import build_parser
@@ -371,9 +376,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="run nothing: pool the --output folders of earlier runs over parts of --sequences "
                     "(the sequences one of them completed) and judge the round on those")
     ap.add_argument("--from-final", default=None, metavar="DIR,...|NAME=DIR",
-                    help="run nothing but the final-model candidates (AFTER_REFINEMENT): the defaults are "
-                    "the final models of earlier runs (DIR/<sequence>/defaults, or NAME=DIR: a reconstruct "
-                    "output)")
+                    help="run nothing but the final-model candidates (AFTER_REFINEMENT): the defaults and "
+                    "each candidate apply their final stages to the models of earlier runs made with "
+                    "FINAL_OFF (DIR/<sequence>/defaults, or NAME=DIR: a reconstruct output)")
     ap.add_argument("--round", type=int, default=max(ROUNDS), choices=sorted(ROUNDS),
                     help="the candidates of this round of the rule (default: the latest)")
     args = ap.parse_args(argv)
@@ -427,23 +432,17 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def from_final(seqs, sources: dict[str, Path], candidates: dict, args, out: Path) -> int:
-    """The ``--from-final`` run: each sequence's defaults (the earlier final model) and every candidate
-    (:func:`final_variant`) into ``out/<sequence>/<variant>/result.json``, then the report."""
-    from affineformer.evaluation import sfm
-
+    """The ``--from-final`` run: each sequence's defaults and every candidate, each with its own final
+    stages applied to a copy of the earlier run's model (:func:`final_variant`; the runs made with
+    :data:`FINAL_OFF`), into ``out/<sequence>/<variant>/result.json``, then the report. (Before round
+    16 the defaults had no final stages and the earlier runs were the defaults' own.)"""
     for name, (opts, _) in candidates.items():
         if matching_options(opts, AFTER_REFINEMENT) != ():
             raise SystemExit(f"error: {name} acts before the final model; --from-final cannot run it")
     results: dict = {"defaults": {}} | {name: {} for name in candidates}
     for seq in seqs:
         source = sources[seq.name]
-        model = source / "sparse" / "0"
-        poses, stats = sfm.reconstruction_poses(model) if model.is_dir() else ({}, {})
-        seconds, stats0 = source_seconds(source)
-        results["defaults"][seq.name] = (poses, {**stats, **stats0}, seconds)
-        (out / seq.name / "defaults").mkdir(parents=True, exist_ok=True)
-        save_result(out / seq.name / "defaults", results["defaults"][seq.name])
-        for name, (opts, _) in candidates.items():
+        for name, (opts, _) in {"defaults": ([], ""), **candidates}.items():
             results[name][seq.name] = final_variant(seq, source, out / seq.name / name, opts)
             save_result(out / seq.name / name, results[name][seq.name])
         aucs = {n: pooled([seq], {seq.name: r[seq.name]})["auc@5"] for n, r in results.items()}

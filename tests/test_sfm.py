@@ -812,31 +812,41 @@ def test_reconstruct_defaults_of_the_sfm_rounds():
         ns = cli.build_parser().parse_args(["reconstruct", "a", "b", "--retry-init-angle", bad])
         with pytest.raises(UserError, match="--retry-init-angle"):
             settle_options(ns)
-    # round 11: the final filter of the refined tracks; it needs the refinement and a bound within
-    # --max-error
-    from affineformer.commands.reconstruct import FINAL_MAX_ERROR
+    # rounds 11 and 16: the final filter of the refined tracks, a default since round 16; it needs the
+    # refinement and a bound within --max-error, and the default applies where both hold
+    from affineformer.commands.reconstruct import FINAL_MAX_ERROR, FINAL_PASSES, FINAL_ROBUST
 
-    assert FINAL_MAX_ERROR == 0.0 and args.final_max_error == FINAL_MAX_ERROR
+    assert (FINAL_MAX_ERROR, FINAL_PASSES, FINAL_ROBUST) == (0.3, 3, ("cauchy", 0.25))  # round 16
+    assert args.final_max_error is None and args.final_robust is None  # resolved in settle_options
+    ns = cli.build_parser().parse_args(["reconstruct", "a", "b"])
+    settle_options(ns)
+    assert (ns.final_max_error, ns.final_passes, ns.final_robust) == (FINAL_MAX_ERROR, FINAL_PASSES,
+                                                                      FINAL_ROBUST)
+    settle_options(ns)  # a second look changes nothing
+    assert (ns.final_max_error, ns.final_robust) == (FINAL_MAX_ERROR, FINAL_ROBUST)
+    for off in (["--refine-tracks", "0"], ["--max-error", "0.25"], ["--final-max-error", "0"]):
+        ns = cli.build_parser().parse_args(["reconstruct", "a", "b", *off])
+        settle_options(ns)  # no refinement, a tighter --max-error, or asked: no filter, and no error
+        assert ns.final_max_error == 0.0
+        assert ns.final_robust == (() if off[0] == "--refine-tracks" else FINAL_ROBUST)
     assert args.camera_params is None  # estimated unless given; F,CX,CY means no distortion
     given = cli.build_parser().parse_args(["reconstruct", "a", "b", "--camera-params", "500,320,240"])
     assert given.camera_params == (500.0, 320.0, 240.0, 0.0)
     for bad in ("500,320", "0,320,240", "a,b,c", "500,320,240,0,1"):
         with pytest.raises(SystemExit):
             cli.build_parser().parse_args(["reconstruct", "a", "b", "--camera-params", bad])
-    from affineformer.commands.reconstruct import FINAL_PASSES
-
-    assert FINAL_PASSES == 1 and args.final_passes == FINAL_PASSES  # round 13
+    assert args.final_passes == FINAL_PASSES  # rounds 13 and 16
     from affineformer.commands.reconstruct import MAP_PRIOR_INTRINSICS
 
     assert MAP_PRIOR_INTRINSICS is False and args.map_prior_intrinsics is MAP_PRIOR_INTRINSICS  # round 14
     from affineformer.commands.reconstruct import COLLAPSED_SHARE
 
     assert COLLAPSED_SHARE == 0.03 and args.retry_collapsed == COLLAPSED_SHARE  # the collapse retry
-    from affineformer.commands.reconstruct import FINAL_ROBUST  # round 16
-
-    assert FINAL_ROBUST is None and args.final_robust is FINAL_ROBUST
-    given = cli.build_parser().parse_args(["reconstruct", "a", "b", "--final-robust", "cauchy:0.25"])
-    assert given.final_robust == ("cauchy", 0.25)
+    given = cli.build_parser().parse_args(["reconstruct", "a", "b", "--final-robust", "huber:0.5"])
+    assert given.final_robust == ("huber", 0.5)
+    given = cli.build_parser().parse_args(["reconstruct", "a", "b", "--final-robust", "off"])
+    settle_options(given)
+    assert given.final_robust == () and given.final_max_error == FINAL_MAX_ERROR
     for bad in ("cauchy", "tukey:0.5", "cauchy:0", "cauchy:x"):
         with pytest.raises(SystemExit):
             cli.build_parser().parse_args(["reconstruct", "a", "b", "--final-robust", bad])

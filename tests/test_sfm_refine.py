@@ -181,7 +181,10 @@ def test_track_extension_adds_true_observations(tmp_path, capsys, monkeypatch):
 
     size = (192, 144)
     seq = sfm.render_sequence("room", tmp_path / "cache", n_frames=8, size=size)
-    options = ["--min-confidence", "0", "--max-error", "4", "--keypoint-stride", "1"]
+    # the model as the refinement leaves it: without the final stages (round 16), whose 0.3 px filter
+    # would leave only the most accurate matched observations to compare the added ones with
+    options = ["--min-confidence", "0", "--max-error", "4", "--keypoint-stride", "1", "--final-robust", "off",
+               "--final-max-error", "0"]
     sfm.run_affineformer(seq, tmp_path / "work", "sequential:2", options)
     capsys.readouterr()
     rec = pycolmap.Reconstruction(str(tmp_path / "work" / "sparse" / "0"))

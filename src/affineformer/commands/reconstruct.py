@@ -51,14 +51,18 @@ EXTEND_VIEWS = 4
 #: registers nothing at COLMAP's last 4 degrees, and all 40 with this retry (AUC@5 98.9, SIFT 92.2).
 RETRY_INIT_ANGLE = 4.0
 #: after the track refinement and extension, filter the observations at this bound (px) and bundle-adjust
-#: once more (``sfm.refine.filter_and_adjust``); 0: off (docs/design.md "SfM defaults", round 11).
-FINAL_MAX_ERROR = 0.0
+#: once more (``sfm.refine.filter_and_adjust``); 0: off. It applies where the refinement runs and the
+#: bound is within ``--max-error`` (docs/design.md "SfM defaults": round 11 introduced it, round 16 made
+#: it a default with the two below: pooled AUC@5 97.7 -> 98.4 on four validation sequences).
+FINAL_MAX_ERROR = 0.3
 #: passes of that filter and adjustment (each adjustment moves the model, and more observations can
-#: cross the bound; the passes stop early when one removes nothing; docs/design.md "SfM defaults", round 13).
-FINAL_PASSES = 1
+#: cross the bound; the passes stop early when one removes nothing; docs/design.md "SfM defaults",
+#: rounds 13 and 16).
+FINAL_PASSES = 3
 #: before that filter, one bundle adjustment of the final model with this robust loss and scale (px),
-#: ``(loss, scale)``; None: off (docs/design.md "SfM defaults", round 16).
-FINAL_ROBUST: tuple[str, float] | None = None
+#: ``(loss, scale)``; ``()``: off. It applies where the refinement runs (docs/design.md "SfM defaults",
+#: round 16).
+FINAL_ROBUST: tuple[str, float] | tuple[()] = ("cauchy", 0.25)
 #: map with the cameras' prior intrinsics fixed, then free them (docs/design.md "SfM defaults", round 14).
 MAP_PRIOR_INTRINSICS = False
 #: a mapped model with fewer 3D points than this share of the merged keypoints has probably collapsed:
@@ -180,10 +184,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "round 9)",
     )
     p.add_argument(
-        "--final-max-error", type=float, default=FINAL_MAX_ERROR, metavar="PX",
+        "--final-max-error", type=float, default=None, metavar="PX",
         help="after the track refinement (and extension), every 3D point loses its observations reprojected "
-        "farther than PX, then bundle adjustment once more (0: off; default "
-        f"{FINAL_MAX_ERROR:g}, docs/design.md 'SfM defaults' round 11; needs --refine-tracks)",
+        f"farther than PX, then bundle adjustment once more (0: off; default {FINAL_MAX_ERROR:g} where the "
+        "refinement runs and --max-error allows, docs/design.md 'SfM defaults' rounds 11 and 16; needs "
+        "--refine-tracks)",
     )
     p.add_argument(
         "--map-prior-intrinsics", action=argparse.BooleanOptionalAction, default=MAP_PRIOR_INTRINSICS,
@@ -200,10 +205,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         f"nothing (default {FINAL_PASSES}, docs/design.md 'SfM defaults' round 13)",
     )
     p.add_argument(
-        "--final-robust", type=robust_loss, default=FINAL_ROBUST, metavar="KIND:SCALE",
+        "--final-robust", type=robust_loss, default=None, metavar="KIND:SCALE",
         help="after the track refinement (and before --final-max-error), bundle-adjust the model once with "
-        "a robust loss (cauchy, soft_l1 or huber) at SCALE px, e.g. cauchy:0.25 (default off; "
-        "docs/design.md 'SfM defaults' round 16)",
+        "a robust loss (cauchy, soft_l1 or huber) at SCALE px; 'off': none (default "
+        f"{':'.join(map(str, FINAL_ROBUST)) or 'off'} where the refinement runs, docs/design.md 'SfM "
+        "defaults' round 16; needs --refine-tracks)",
     )
     p.add_argument(
         "--refine-passes", type=int, default=0, metavar="N",
@@ -218,11 +224,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def robust_loss(text: str) -> tuple[str, float]:
+def robust_loss(text: str) -> tuple[str, float] | tuple[()]:
     """``--final-robust KIND:SCALE``: a loss of :data:`affineformer.sfm.refine.ROBUST_LOSSES` and its
-    scale in pixels."""
+    scale in pixels; ``off``: ``()``."""
     from ..sfm.refine import ROBUST_LOSSES
 
+    if text == "off":
+        return ()
     kind, _, scale = text.partition(":")
     try:
         value = float(scale)
@@ -230,8 +238,8 @@ def robust_loss(text: str) -> tuple[str, float]:
         value = -1.0
     if kind not in ROBUST_LOSSES or not value > 0:
         raise argparse.ArgumentTypeError(
-            f"expected KIND:SCALE with KIND one of {', '.join(ROBUST_LOSSES)} and a positive scale in px, "
-            f"got {text!r}")
+            f"expected off or KIND:SCALE with KIND one of {', '.join(ROBUST_LOSSES)} and a positive scale "
+            f"in px, got {text!r}")
     return kind, value
 
 
@@ -277,6 +285,11 @@ def settle_options(args: argparse.Namespace) -> None:
         raise UserError("--refine-passes sets the track refinement's passes: give --refine-tracks 1 or more")
     if args.extend_tracks and args.refine_tracks < 1:
         raise UserError("--extend-tracks needs the track refinement (--refine-tracks 1 or more)")
+    if args.final_max_error is None:  # round 16's defaults apply where the refinement they act on runs
+        refined = args.refine_tracks > 0
+        args.final_max_error = FINAL_MAX_ERROR if refined and FINAL_MAX_ERROR <= args.max_error else 0.0
+    if args.final_robust is None:
+        args.final_robust = FINAL_ROBUST if args.refine_tracks > 0 else ()
     if not 0.0 <= args.final_max_error <= args.max_error:
         raise UserError(f"--final-max-error must be between 0 and --max-error ({args.max_error:g}), got "
                         f"{args.final_max_error:g}")
@@ -479,6 +492,7 @@ def refine_model(args: argparse.Namespace, images, model_path, match_fn=None, ma
     from .match import build_matcher
 
     pycolmap = import_pycolmap()
+    report = pycolmap.logging.minloglevel <= 0  # read once: pycolmap calls may reset the level
     matcher = getattr(match_fn, "matcher", None) or build_matcher(args)
     rec = pycolmap.Reconstruction(str(model_path))
     loose = map_error is not None and map_error > args.max_error
@@ -492,11 +506,11 @@ def refine_model(args: argparse.Namespace, images, model_path, match_fn=None, ma
     final = ""
     if args.final_robust:
         loss, scale = args.final_robust
-        robust_adjust(rec, loss, scale, pycolmap.logging.minloglevel <= 0, fixed)
+        robust_adjust(rec, loss, scale, report, fixed)
         final = (f"; one {loss} adjustment at {scale:g} px, mean reprojection error "
                  f"{rec.compute_mean_reprojection_error():.3f} px")
     if args.final_max_error:
-        removed = filter_and_adjust(rec, args.final_max_error, pycolmap.logging.minloglevel <= 0, fixed,
+        removed = filter_and_adjust(rec, args.final_max_error, report, fixed,
                                     passes=args.final_passes)
         final += (f"; {removed} observations off by more than {args.final_max_error:g} px removed "
                  f"({args.final_passes} pass{'es' if args.final_passes > 1 else ''} at most), mean "

@@ -222,10 +222,10 @@ def run_mapping(
         models = pycolmap.incremental_mapping(str(database_path), str(image_dir), str(work), options)
         ranked = sorted(models.values(), key=lambda r: (r.num_reg_images(), r.num_points3D()), reverse=True)
         if release_intrinsics and not fixed_intrinsics:
-            from .refine import adjustment_options
+            from .refine import adjustment_options, bundle_adjust
 
             for rec in ranked:
-                pycolmap.bundle_adjustment(rec, adjustment_options())
+                bundle_adjust(rec, adjustment_options())
         staged = work / "models"
         staged.mkdir()
         for k, rec in enumerate(ranked):

@@ -145,6 +145,19 @@ def adjustment_options(report: bool = False, fixed_intrinsics: bool = False):
     return options
 
 
+def bundle_adjust(rec, options) -> None:
+    """``pycolmap.bundle_adjustment(rec, options)`` with COLMAP's log level as it was before the call:
+    pycolmap 4.2 resets it to INFO, after which a ``reconstruct --quiet`` run would print every later
+    stage's log and solver report."""
+    import pycolmap
+
+    level = pycolmap.logging.minloglevel
+    try:
+        pycolmap.bundle_adjustment(rec, options)
+    finally:
+        pycolmap.logging.minloglevel = level
+
+
 #: the robust losses of :func:`robust_adjust` (pycolmap's ``LossFunctionType`` names, lower case)
 ROBUST_LOSSES = ("cauchy", "soft_l1", "huber")
 
@@ -165,7 +178,7 @@ def robust_adjust(
     options.ceres.loss_function_type = getattr(pycolmap.LossFunctionType, loss.upper())
     options.ceres.loss_function_scale = float(scale)
     options.ceres.solver_options.num_threads = int(num_threads)
-    pycolmap.bundle_adjustment(rec, options)
+    bundle_adjust(rec, options)
 
 
 def filter_and_adjust(
@@ -187,7 +200,7 @@ def filter_and_adjust(
         pycolmap.ObservationManager(rec).filter_all_points3D(float(max_error), FILTER_MIN_TRI_ANGLE)
         if k > 0 and observations() == count:
             break  # nothing crossed the bound since the last adjustment: that model stands
-        pycolmap.bundle_adjustment(rec, adjustment_options(report, fixed_intrinsics))
+        bundle_adjust(rec, adjustment_options(report, fixed_intrinsics))
         count = observations()
     return first - count
 
@@ -254,7 +267,7 @@ def refine_reconstruction(
     report = pycolmap.logging.minloglevel <= 0
 
     def adjust() -> None:
-        pycolmap.bundle_adjustment(rec, adjustment_options(report, fixed_intrinsics))
+        bundle_adjust(rec, adjustment_options(report, fixed_intrinsics))
         if max_error is not None:
             filter_and_adjust(rec, max_error, report, fixed_intrinsics)
 
