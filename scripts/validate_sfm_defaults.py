@@ -123,7 +123,7 @@ AFTER_MATCHING = after_matching()
 AFTER_MAPPING = {"--refine-tracks", "--extend-tracks", "--no-extend-tracks", "--extend-views",
                  "--refine-passes"}
 #: reconstruct options that act on the final model alone: with ``--from-final`` a run differing from the
-#: defaults only in these applies them to a copy of the defaults' final model of an earlier run.
+#: defaults only in these applies them to a copy of the model of an earlier run made with FINAL_OFF.
 AFTER_REFINEMENT = {"--final-max-error", "--final-passes", "--final-robust"}
 #: the reconstruct options of a ``--from-final`` source run: the defaults without their final stages
 #: (round 16 made them defaults), so that the defaults and every candidate apply their own to one model

@@ -87,7 +87,9 @@ def test_shared_mapping_refines_to_the_full_runs_model(load_script, tmp_path, ca
     ``--refine-tracks 0`` run gives the model of the full ``reconstruct`` run (same poses, points and
     observations; COLMAP maps on one thread), its seconds are the mapping run's plus the refinement's,
     and ``--pool`` reads the saved results back as the run's own summary; with ``--quiet`` nothing of
-    COLMAP's bundle adjustment reports is printed."""
+    COLMAP's bundle adjustment reports is printed. ``--from-final`` (:func:`final_variant`): the
+    defaults' final stages applied to a run made without them (``FINAL_OFF``) give the full run's
+    cameras and points."""
     script = load_script("validate_sfm_defaults")
     seq = sfm.render_sequence("room", tmp_path / "cache", n_frames=6, size=(256, 192))
     # the small frames' options of test_reconstruct_with_track_refinement, with the extension limited
@@ -111,6 +113,19 @@ def test_shared_mapping_refines_to_the_full_runs_model(load_script, tmp_path, ca
         assert shared[1][key] == pytest.approx(full[1][key], abs=1e-9)
     refined = shared[1]["seconds_refinement"]
     assert refined > 0 and shared[2] == pytest.approx(mapped[2] + refined)
+    # --from-final: the defaults' final stages (round 16) applied to a copy of a run made without them
+    # (FINAL_OFF) give the full run's model, and that run's own model differs
+    off = script.run_variant(seq, tmp_path / "off", [*options, *script.FINAL_OFF], match_dirs,
+                             pairs="sequential:2")
+    assert off[1]["reprojection_error"] > full[1]["reprojection_error"] + 0.05  # the filter's effect
+    final = script.final_variant(seq, tmp_path / "off", tmp_path / "final", [], pairs="sequential:2")
+    assert set(final[0]) == set(full[0])
+    for name, T in full[0].items():
+        np.testing.assert_allclose(final[0][name], T, atol=1e-9)
+    assert final[1]["points"] == full[1]["points"]
+    stages = json.loads((tmp_path / "off" / "timings.json").read_text())  # the source's own seconds
+    assert final[1]["seconds_final_filter"] > 0
+    assert final[2] == pytest.approx(sum(stages.values()) + final[1]["seconds_final_filter"])
     # the results as saved for --pool, read back by name
     for name, result in (("defaults", full), ("a", shared)):
         (tmp_path / "pool" / "room" / name).mkdir(parents=True)

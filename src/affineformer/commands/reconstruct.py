@@ -202,7 +202,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--final-passes", type=int, default=FINAL_PASSES, metavar="N",
         help="with --final-max-error: filter and bundle-adjust up to N times, stopping when a pass removes "
-        f"nothing (default {FINAL_PASSES}, docs/design.md 'SfM defaults' round 13)",
+        f"nothing (default {FINAL_PASSES}, docs/design.md 'SfM defaults' rounds 13 and 16)",
     )
     p.add_argument(
         "--final-robust", type=robust_loss, default=None, metavar="KIND:SCALE",
