@@ -272,10 +272,9 @@ def final_variant(seq, source: Path, work: Path, options: list[str], pairs: str 
     import time
 
     from affineformer.cli import build_parser
-    from affineformer.commands.reconstruct import colmap_log, settle_options
+    from affineformer.commands.reconstruct import colmap_log, final_stages, settle_options
     from affineformer.evaluation import sfm
     from affineformer.sfm.database import import_pycolmap
-    from affineformer.sfm.refine import filter_and_adjust, robust_adjust
 
     if work.exists():
         shutil.rmtree(work)
@@ -287,11 +286,8 @@ def final_variant(seq, source: Path, work: Path, options: list[str], pairs: str 
     settle_options(args)
     rec = import_pycolmap().Reconstruction(str(source / "sparse" / "0"))
     t = time.perf_counter()
-    with colmap_log(verbose=False):  # as reconstruct's refine_model: the robust adjustment, then the filter
-        if args.final_robust:
-            robust_adjust(rec, *args.final_robust)
-        if args.final_max_error:
-            filter_and_adjust(rec, args.final_max_error, passes=args.final_passes)
+    with colmap_log(verbose=False):
+        final_stages(args, rec)  # what reconstruct's refine_model runs after the refinement
     seconds = time.perf_counter() - t
     (work / "sparse" / "0").mkdir(parents=True)
     rec.write(str(work / "sparse" / "0"))

@@ -285,11 +285,11 @@ def settle_options(args: argparse.Namespace) -> None:
         raise UserError("--refine-passes sets the track refinement's passes: give --refine-tracks 1 or more")
     if args.extend_tracks and args.refine_tracks < 1:
         raise UserError("--extend-tracks needs the track refinement (--refine-tracks 1 or more)")
-    if args.final_max_error is None:  # round 16's defaults apply where the refinement they act on runs
-        refined = args.refine_tracks > 0
+    refined = args.refine_tracks > 0  # round 16's defaults apply where the refinement they act on runs
+    if args.final_max_error is None:
         args.final_max_error = FINAL_MAX_ERROR if refined and FINAL_MAX_ERROR <= args.max_error else 0.0
     if args.final_robust is None:
-        args.final_robust = FINAL_ROBUST if args.refine_tracks > 0 else ()
+        args.final_robust = FINAL_ROBUST if refined else ()
     if not 0.0 <= args.final_max_error <= args.max_error:
         raise UserError(f"--final-max-error must be between 0 and --max-error ({args.max_error:g}), got "
                         f"{args.final_max_error:g}")
@@ -479,6 +479,27 @@ def coarse_lattices(args: argparse.Namespace, images, names) -> tuple[dict, floa
     return lattices, bound
 
 
+def final_stages(args: argparse.Namespace, rec, report: bool = False, fixed: bool = False) -> str:
+    """The stages of ``reconstruct`` after the track refinement, on ``rec`` (pycolmap Reconstruction, in
+    place): ``--final-robust``'s adjustment, then ``--final-max-error``'s filter and adjustments
+    (docs/design.md "SfM defaults", rounds 13 and 16). ``report``: the solvers' reports; ``fixed``: the
+    intrinsics stay. Returns what they did for the summary line ("" when both are off)."""
+    from ..sfm.refine import filter_and_adjust, robust_adjust
+
+    done = ""
+    if args.final_robust:
+        loss, scale = args.final_robust
+        robust_adjust(rec, loss, scale, report, fixed)
+        done = (f"; one {loss} adjustment at {scale:g} px, mean reprojection error "
+                f"{rec.compute_mean_reprojection_error():.3f} px")
+    if args.final_max_error:
+        removed = filter_and_adjust(rec, args.final_max_error, report, fixed, passes=args.final_passes)
+        done += (f"; {removed} observations off by more than {args.final_max_error:g} px removed "
+                 f"({args.final_passes} pass{'es' if args.final_passes > 1 else ''} at most), mean "
+                 f"reprojection error {rec.compute_mean_reprojection_error():.3f} px")
+    return done
+
+
 def refine_model(args: argparse.Namespace, images, model_path, match_fn=None, map_error=None) -> None:
     """Refine the tracks of the COLMAP model at ``model_path`` in place (:mod:`affineformer.sfm.refine`),
     written atomically, and print what changed. ``map_error``: the bound the model was mapped with;
@@ -488,7 +509,7 @@ def refine_model(args: argparse.Namespace, images, model_path, match_fn=None, ma
 
     from ..io import unique_temp_path
     from ..sfm.database import import_pycolmap
-    from ..sfm.refine import MAX_SHIFT_PX, filter_and_adjust, refine_reconstruction, robust_adjust
+    from ..sfm.refine import MAX_SHIFT_PX, refine_reconstruction
     from .match import build_matcher
 
     pycolmap = import_pycolmap()
@@ -503,18 +524,7 @@ def refine_model(args: argparse.Namespace, images, model_path, match_fn=None, ma
         max_error=args.max_error if loose or args.extend_tracks else None, extend=args.extend_tracks,
         extend_views=args.extend_views or None, passes=args.refine_passes or None, fixed_intrinsics=fixed,
     )
-    final = ""
-    if args.final_robust:
-        loss, scale = args.final_robust
-        robust_adjust(rec, loss, scale, report, fixed)
-        final = (f"; one {loss} adjustment at {scale:g} px, mean reprojection error "
-                 f"{rec.compute_mean_reprojection_error():.3f} px")
-    if args.final_max_error:
-        removed = filter_and_adjust(rec, args.final_max_error, report, fixed,
-                                    passes=args.final_passes)
-        final += (f"; {removed} observations off by more than {args.final_max_error:g} px removed "
-                 f"({args.final_passes} pass{'es' if args.final_passes > 1 else ''} at most), mean "
-                 f"reprojection error {rec.compute_mean_reprojection_error():.3f} px")
+    final = final_stages(args, rec, report, fixed)
     tmp = unique_temp_path(model_path)
     tmp.mkdir()
     try:
