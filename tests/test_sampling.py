@@ -56,3 +56,24 @@ def test_reads_far_outside_a_map_never_reach_its_neighbour_in_the_stack():
     pos = torch.tensor([[[2.0, 3.0 + 2.5]], [[2.0, -2.5]], [[2.0, 3.5]], [[1.0, 1.0]]])  # (K=4, P=1, 2)
     out = sample_points(feat, torch.tensor([0, 2, 0, 1]), pos)[:, 0, 0]
     assert out.tolist() == [0.0, 0.0, 0.0, 1000.0]
+
+
+def test_window_ready_maps_read_the_same_windows_to_the_bit():
+    """``window_ready`` (the track refinement's cached fine maps): an fp32 channels-last copy of a
+    single map, whose window reads equal those of the planar map in fp32 bit for bit (inside, on the
+    border and outside; from bf16 and fp32 maps); a batch of several maps is returned as it is."""
+    from affineformer.model.sampling import window_ready
+
+    torch.manual_seed(0)
+    centers = torch.tensor([[0.3, 0.2], [5.5, 4.25], [11.2, 9.9], [6.0, -0.7], [40.0, 3.0]])
+    b_ids = torch.zeros(len(centers), dtype=torch.long)
+    for dtype in (torch.float32, torch.bfloat16):
+        planar = torch.randn(1, 16, 10, 12).to(dtype)
+        ready = window_ready(planar)
+        assert ready.dtype == torch.float32 and ready.is_contiguous(memory_format=torch.channels_last)
+        assert not planar.is_contiguous(memory_format=torch.channels_last)
+        with torch.inference_mode():
+            assert torch.equal(sample_windows(ready, b_ids, centers, 5),
+                               sample_windows(planar.float(), b_ids, centers, 5))
+    batch = torch.randn(2, 16, 10, 12)
+    assert window_ready(batch) is batch

@@ -358,11 +358,23 @@ def test_mapping_recovers_box_cameras(tmp_path):
     # fewer global bundle adjustments, and the same cameras
     again = run_mapping(out / "database.db", images, tmp_path / "again")
     assert again.num_registered == 4
-    sparse = run_mapping(out / "database.db", images, tmp_path / "sparse-ba", global_ba_growth=2.0)
-    assert sparse.num_registered == 4
-    rec = pycolmap.Reconstruction(str(sparse.path))
-    est = np.array([rec.find_image_with_name(n).projection_center() for n in names])
-    assert _umeyama_residual(est, true) < 0.02
+    for kwargs in ({"global_ba_growth": 2.0}, {"global_ba_refinements": 1}, {"ba_tolerance": 1e-6}):
+        sparse = run_mapping(out / "database.db", images, tmp_path / f"sparse-{next(iter(kwargs))}", **kwargs)
+        assert sparse.num_registered == 4
+        rec = pycolmap.Reconstruction(str(sparse.path))
+        est = np.array([rec.find_image_with_name(n).projection_center() for n in names])
+        assert _umeyama_residual(est, true) < 0.02
+    from affineformer.sfm.database import mapping_options
+
+    assert mapping_options(global_ba_refinements=1).ba_global_max_refinements == 1
+    assert mapping_options().ba_global_max_refinements == 5  # COLMAP's
+    with pytest.raises(ValueError, match="global_ba_refinements"):
+        mapping_options(global_ba_refinements=0)
+    tolerant = mapping_options(ba_tolerance=1e-6)
+    assert tolerant.ba_global_function_tolerance == tolerant.ba_local_function_tolerance == 1e-6
+    assert mapping_options().ba_local_function_tolerance == 0.0  # COLMAP's
+    with pytest.raises(ValueError, match="ba_tolerance"):
+        mapping_options(ba_tolerance=-1.0)
 
 
 def test_filter_and_adjust_removes_exactly_the_observations_beyond_the_bound(tmp_path):
@@ -475,6 +487,67 @@ def test_robust_adjust_keeps_the_box_cameras_where_wrong_observations_bend_the_s
     assert abs(f_rb - FOCAL) < 1.0 and c_rb < 0.001 < c_sq
     with pytest.raises(ValueError, match="robust loss"):
         robust_adjust(robust, "tukey", 0.25)
+
+
+def test_adjustment_tolerance_stops_early_at_the_same_optimum(tmp_path):
+    """``adjustment_options(tolerance=)`` (``reconstruct --ba-tolerance``) sets Ceres' function
+    tolerance. From the box model with every 3D point pushed off by a known amount, an adjustment that
+    stops once an iteration gains less than 1e-6 of the cost lands where the full one (COLMAP's 0)
+    does: the same mean reprojection error and camera centres, the focal length within 0.1 px; a
+    negative tolerance is refused."""
+    from affineformer.sfm.refine import (
+        adjustment_options,
+        bundle_adjust,
+        filter_and_adjust,
+        project,
+        robust_adjust,
+    )
+
+    pycolmap = import_pycolmap()
+    images, names, cams, gt = box_with_matches(tmp_path)
+    out = tmp_path / "out"
+    pairs = make_pairs(names, "exhaustive")
+    match_pairs(pairs, gt, out / "matches", "gt", progress=False)
+    _, _, summary = reconstruct_from_cache(pairs, images, out, "gt", camera_mode="single", num_threads=1)
+    true = np.array([-R.T @ t for R, t in cams])
+
+    def displaced():
+        rec, rng = pycolmap.Reconstruction(str(summary.path)), np.random.default_rng(0)
+        for point in rec.points3D.values():
+            point.xyz = point.xyz + rng.normal(0.0, 0.02, 3)  # the box is 2 units wide: pixels off
+        camera = next(iter(rec.cameras.values()))
+        camera.params = camera.params * np.array([1.05, 1.0, 1.0, 1.0])  # and the focal length 5 % long
+        return rec
+
+    def state(rec):
+        est = np.array([rec.find_image_with_name(n).projection_center() for n in names])
+        focal = float(next(iter(rec.cameras.values())).params[0])
+        errors = []  # the reprojection errors as they are now (the model's stored ones may be older)
+        for iid in rec.reg_image_ids():
+            obs = [p for p in rec.images[iid].points2D if p.has_point3D()]
+            proj, _ = project(rec, iid, np.array([rec.points3D[p.point3D_id].xyz for p in obs]))
+            errors.append(np.linalg.norm(proj - np.array([p.xy for p in obs]), axis=1))
+        return focal, _umeyama_residual(est, true), float(np.concatenate(errors).mean())
+
+    options = adjustment_options(tolerance=1e-6)
+    assert options.ceres.solver_options.function_tolerance == 1e-6
+    assert adjustment_options().ceres.solver_options.function_tolerance == 0.0  # COLMAP's
+    start = displaced()
+    assert state(start)[2] > 2.0  # the adjustments have pixels to remove
+    full, early = displaced(), displaced()
+    bundle_adjust(full, adjustment_options())
+    bundle_adjust(early, options)
+    (f_full, c_full, e_full), (f_early, c_early, e_early) = state(full), state(early)
+    assert abs(f_full - FOCAL) < 1.0 and c_full < 0.001  # the full adjustment finds the box
+    # the same reprojection error to 1e-4 px and the same cameras; the focal length, the flattest
+    # direction of the cost, within 0.1 px (both 0.7 px from the true one: the rendered keypoints')
+    assert abs(e_early - e_full) < 1e-4 and c_early < 0.001 and abs(f_early - f_full) < 0.1
+    # the robust and filtering adjustments take it too
+    robust_adjust(early, "cauchy", 0.25, num_threads=1, tolerance=1e-6)
+    filter_and_adjust(early, 1.0, tolerance=1e-6)
+    assert abs(state(early)[0] - FOCAL) < 1.0
+    with pytest.raises(ValueError, match="tolerance"):
+        adjustment_options(tolerance=-1.0)
 
 
 def test_map_prior_intrinsics_is_the_fixed_mapping_then_one_free_adjustment(tmp_path):
@@ -861,6 +934,10 @@ def test_reconstruct_defaults_of_the_sfm_rounds():
                 ["--final-max-error", "0.5", "--refine-tracks", "0"], ["--final-passes", "0"]):
         ns = cli.build_parser().parse_args(["reconstruct", "a", "b", *bad])
         with pytest.raises(UserError, match="--final-(max-error|passes)"):
+            settle_options(ns)
+    for flag, bad in (("--ba-tolerance", "-1e-6"), ("--global-ba-refinements", "0")):
+        ns = cli.build_parser().parse_args(["reconstruct", "a", "b", f"{flag}={bad}"])
+        with pytest.raises(UserError, match=flag):
             settle_options(ns)
 
 

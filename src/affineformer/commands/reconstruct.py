@@ -36,6 +36,9 @@ KEYPOINT_STRIDE = 1
 #: (``sfm.database.mapping_options``; COLMAP's is 1.1): 2 (docs/design.md "SfM defaults", round 8: the
 #: same pooled AUC@5 on the validation sequences, 85.4 -> 85.5, in 15 % less time end to end).
 GLOBAL_BA_GROWTH = 2.0
+#: the most rounds (adjust, re-triangulate, filter) of each of the mapper's global bundle adjustments
+#: (``sfm.database.mapping_options``; COLMAP's is 5); docs/design.md "SfM defaults", round 17.
+GLOBAL_BA_REFINEMENTS = 5
 #: extend the refined tracks into covisible views by default (``sfm.refine.extend_tracks``; docs/design.md
 #: "SfM defaults", round 7's combination: pooled AUC@5 85.4 -> 87.3 on the validation sequences).
 EXTEND_TRACKS = True
@@ -63,6 +66,11 @@ FINAL_PASSES = 3
 #: ``(loss, scale)``; ``()``: off. It applies where the refinement runs (docs/design.md "SfM defaults",
 #: round 16).
 FINAL_ROBUST: tuple[str, float] | tuple[()] = ("cauchy", 0.25)
+#: every bundle adjustment (the mapper's local and global ones, the track refinement's and extension's,
+#: the final stages') stops when an iteration lowers the cost by less than this share (Ceres' function
+#: tolerance; 0: COLMAP's, which runs on to the gradient tolerance or 100 iterations); docs/design.md
+#: "SfM defaults", round 17.
+BA_TOLERANCE = 0.0
 #: map with the cameras' prior intrinsics fixed, then free them (docs/design.md "SfM defaults", round 14).
 MAP_PRIOR_INTRINSICS = False
 #: a mapped model with fewer 3D points than this share of the merged keypoints has probably collapsed:
@@ -159,6 +167,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "larger is faster",
     )
     p.add_argument(
+        "--global-ba-refinements", type=int, default=GLOBAL_BA_REFINEMENTS, metavar="N",
+        help="the most rounds (adjust, re-triangulate, filter) of each of the mapper's global bundle "
+        f"adjustments (COLMAP's ba_global_max_refinements; default {GLOBAL_BA_REFINEMENTS}); fewer is faster",
+    )
+    p.add_argument(
         "--refine-tracks", type=int, default=None, metavar="ROUNDS",
         help="multi-view keypoint refinement of the model's tracks with the network's refiner, then bundle "
         f"adjustment, this many rounds (default {REFINE_TRACKS}, chosen on validation sequences, "
@@ -210,6 +223,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "a robust loss (cauchy, soft_l1 or huber) at SCALE px; 'off': none (default "
         f"{':'.join(map(str, FINAL_ROBUST)) or 'off'} where the refinement runs, docs/design.md 'SfM "
         "defaults' round 16; needs --refine-tracks)",
+    )
+    p.add_argument(
+        "--ba-tolerance", type=float, default=BA_TOLERANCE, metavar="SHARE",
+        help="every bundle adjustment (the mapper's, the track refinement's and extension's, the final "
+        "stages') stops when an iteration lowers the cost by less than SHARE of it (Ceres' "
+        "function_tolerance; default "
+        f"{BA_TOLERANCE:g}, COLMAP's: until the gradient tolerance or 100 iterations); larger is faster",
     )
     p.add_argument(
         "--refine-passes", type=int, default=0, metavar="N",
@@ -318,6 +338,10 @@ def settle_options(args: argparse.Namespace) -> None:
             f"--retry-init-angle must be at least 0 and below COLMAP's {COLMAP_INIT_MIN_TRI_ANGLE:g} "
             f"degrees, got {args.retry_init_angle:g}"
         )
+    if not args.ba_tolerance >= 0.0:
+        raise UserError(f"--ba-tolerance must be at least 0, got {args.ba_tolerance:g}")
+    if args.global_ba_refinements < 1:
+        raise UserError(f"--global-ba-refinements must be at least 1, got {args.global_ba_refinements}")
     if not args.global_ba_growth > 1.0:
         raise UserError(f"--global-ba-growth must be above 1, got {args.global_ba_growth}")
 
@@ -388,6 +412,8 @@ def run(args: argparse.Namespace) -> int:
             camera_params=getattr(args, "camera_params", None),
             prior_intrinsics=args.map_prior_intrinsics,
             collapse_share=args.retry_collapsed or None,
+            global_ba_refinements=args.global_ba_refinements,
+            ba_tolerance=args.ba_tolerance,
         )
     if args.export_hloc is not None:
         from ..sfm.hloc_io import write_hloc
@@ -486,14 +512,15 @@ def final_stages(args: argparse.Namespace, rec, report: bool = False, fixed: boo
     intrinsics stay. Returns what they did for the summary line ("" when both are off)."""
     from ..sfm.refine import filter_and_adjust, robust_adjust
 
-    done = ""
+    done, tolerance = "", args.ba_tolerance
     if args.final_robust:
         loss, scale = args.final_robust
-        robust_adjust(rec, loss, scale, report, fixed)
+        robust_adjust(rec, loss, scale, report, fixed, tolerance=tolerance)
         done = (f"; one {loss} adjustment at {scale:g} px, mean reprojection error "
                 f"{rec.compute_mean_reprojection_error():.3f} px")
     if args.final_max_error:
-        removed = filter_and_adjust(rec, args.final_max_error, report, fixed, passes=args.final_passes)
+        removed = filter_and_adjust(rec, args.final_max_error, report, fixed, passes=args.final_passes,
+                                    tolerance=tolerance)
         done += (f"; {removed} observations off by more than {args.final_max_error:g} px removed "
                  f"({args.final_passes} pass{'es' if args.final_passes > 1 else ''} at most), mean "
                  f"reprojection error {rec.compute_mean_reprojection_error():.3f} px")
@@ -523,6 +550,7 @@ def refine_model(args: argparse.Namespace, images, model_path, match_fn=None, ma
         max_shift=max(MAX_SHIFT_PX, map_error + args.max_error) if loose else MAX_SHIFT_PX,
         max_error=args.max_error if loose or args.extend_tracks else None, extend=args.extend_tracks,
         extend_views=args.extend_views or None, passes=args.refine_passes or None, fixed_intrinsics=fixed,
+        tolerance=args.ba_tolerance,
     )
     final = final_stages(args, rec, report, fixed)
     tmp = unique_temp_path(model_path)

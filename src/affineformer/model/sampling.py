@@ -35,6 +35,17 @@ def sample_map(feat: torch.Tensor, pos: torch.Tensor, mode: str = "bilinear") ->
     return out.to(feat.dtype)
 
 
+def window_ready(feat: torch.Tensor) -> torch.Tensor:
+    """``feat`` ``(1, C, H, W)`` as repeated window reads of it want it: fp32 (the reads are fp32, and
+    would otherwise convert the whole map on every read) in ``torch.channels_last`` memory format
+    (``grid_sample`` on a CPU reads a channels-last map 3-5x faster than a planar one, with the same
+    values to the bit: benchmarks/window_reads.py). Maps of a batch of several are left as they are
+    (:func:`sample_points` stacks them into a new planar map)."""
+    if feat.shape[0] != 1:
+        return feat
+    return feat.float().contiguous(memory_format=torch.channels_last)
+
+
 def sample_points(feat: torch.Tensor, b_ids: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
     """Bilinearly read points of a batch of maps, each point from its own batch element, in one
     ``grid_sample`` call (no loop over the batch, no data-dependent control flow).

@@ -28,6 +28,9 @@ COLMAP_GLOBAL_BA_GROWTH = 1.1
 #: COLMAP's bound on the median triangulation angle of the initial image pair, in degrees (relaxed by
 #: the mapper itself to 8 and 4 when no pair meets it).
 COLMAP_INIT_MIN_TRI_ANGLE = 16.0
+#: COLMAP's most rounds of each global bundle adjustment of the mapper (``ba_global_max_refinements``:
+#: adjust, re-triangulate, filter, again while the model still changes).
+COLMAP_GLOBAL_BA_REFINEMENTS = 5
 
 
 def import_pycolmap() -> Any:
@@ -151,6 +154,8 @@ def mapping_options(
     global_ba_growth: float = COLMAP_GLOBAL_BA_GROWTH,
     init_min_tri_angle: float = COLMAP_INIT_MIN_TRI_ANGLE,
     fixed_intrinsics: bool = False,
+    global_ba_refinements: int = COLMAP_GLOBAL_BA_REFINEMENTS,
+    ba_tolerance: float = 0.0,
 ):
     """pycolmap's incremental-pipeline options, seeded, with one pixel error bound ``max_error`` for
     what COLMAP gives 4 px by default (its SIFT-tuned value): the two-view initialisation, the
@@ -161,7 +166,11 @@ def mapping_options(
     ``ba_global_points_ratio``, both 1.1 by default); a larger factor runs fewer of them.
     ``init_min_tri_angle``: the median triangulation angle (degrees) the initial image pair needs;
     COLMAP halves it twice when no pair meets it (16, 8, 4 by default). ``fixed_intrinsics``: bundle
-    adjustment keeps every camera's focal length, principal point and distortion (known cameras)."""
+    adjustment keeps every camera's focal length, principal point and distortion (known cameras).
+    ``global_ba_refinements``: the most rounds of each global bundle adjustment (adjust,
+    re-triangulate, filter; COLMAP repeats them while the model changes, up to 5). ``ba_tolerance``:
+    the local and global bundle adjustments stop when an iteration lowers the cost by less than this
+    share of it (Ceres' function tolerance; COLMAP's 0 runs on to the gradient tolerance)."""
     pycolmap = import_pycolmap()
     options = pycolmap.IncrementalPipelineOptions()
     options.random_seed = 0
@@ -175,6 +184,12 @@ def mapping_options(
     options.triangulation.complete_max_reproj_error = e
     options.ba_global_frames_ratio = options.ba_global_points_ratio = float(global_ba_growth)
     options.mapper.init_min_tri_angle = float(init_min_tri_angle)
+    if int(global_ba_refinements) < 1:
+        raise ValueError(f"global_ba_refinements must be at least 1, got {global_ba_refinements}")
+    options.ba_global_max_refinements = int(global_ba_refinements)
+    if not ba_tolerance >= 0.0:
+        raise ValueError(f"ba_tolerance must be at least 0, got {ba_tolerance}")
+    options.ba_global_function_tolerance = options.ba_local_function_tolerance = float(ba_tolerance)
     if fixed_intrinsics:
         options.ba_refine_focal_length = options.ba_refine_principal_point = False
         options.ba_refine_extra_params = False
@@ -192,12 +207,15 @@ def run_mapping(
     init_min_tri_angle: float = COLMAP_INIT_MIN_TRI_ANGLE,
     fixed_intrinsics: bool = False,
     release_intrinsics: bool = False,
+    global_ba_refinements: int = COLMAP_GLOBAL_BA_REFINEMENTS,
+    ba_tolerance: float = 0.0,
 ) -> ReconstructionSummary:
     """Incremental mapping; models are written to ``output_dir/0``, ``1``, ... (largest first).
 
     ``min_model_size`` defaults to ``min(10, number of images)`` so that small scenes still count.
     ``num_threads``: COLMAP's threads (-1: all). ``max_error``, ``global_ba_growth``,
-    ``init_min_tri_angle``, ``fixed_intrinsics``: see :func:`mapping_options`. ``release_intrinsics``:
+    ``init_min_tri_angle``, ``fixed_intrinsics``, ``global_ba_refinements``, ``ba_tolerance``: see
+    :func:`mapping_options` (the tolerance also holds for the release's adjustment). ``release_intrinsics``:
     map with the database's intrinsics fixed (without EXIF, COLMAP's prior focal length, 1.2 x the
     larger image side), then give every model one bundle adjustment with them free
     (``reconstruct --map-prior-intrinsics``): a focal length estimated while few views are registered
@@ -211,7 +229,8 @@ def run_mapping(
     finally:
         db.close()
     fixed = fixed_intrinsics or release_intrinsics
-    options = mapping_options(max_error, global_ba_growth, init_min_tri_angle, fixed)
+    options = mapping_options(max_error, global_ba_growth, init_min_tri_angle, fixed, global_ba_refinements,
+                              ba_tolerance)
     options.min_model_size = int(min_model_size or max(2, min(10, num_images)))
     options.num_threads = int(num_threads)
 
@@ -225,7 +244,7 @@ def run_mapping(
             from .refine import adjustment_options, bundle_adjust
 
             for rec in ranked:
-                bundle_adjust(rec, adjustment_options())
+                bundle_adjust(rec, adjustment_options(tolerance=ba_tolerance))
         staged = work / "models"
         staged.mkdir()
         for k, rec in enumerate(ranked):

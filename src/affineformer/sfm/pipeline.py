@@ -141,6 +141,8 @@ def reconstruct_from_cache(
     camera_params: tuple[float, ...] | None = None,
     prior_intrinsics: bool = False,
     collapse_share: float | None = None,
+    global_ba_refinements: int | None = None,
+    ba_tolerance: float = 0.0,
 ) -> tuple[MergedMatches, int, ReconstructionSummary]:
     """Merge the cached pairs with at least ``min_matches`` matches of confidence ``min_confidence``
     or more, write and verify the database, map.
@@ -165,12 +167,16 @@ def reconstruct_from_cache(
     the merged keypoints, map once more on the prior intrinsics (as ``prior_intrinsics`` does) and
     keep the model with more registered images, then more 3D points (:func:`collapsed`; None: no
     retry; timing ``mapping_prior_retry``; the summary's ``collapsed_points3D`` says it ran).
+    ``global_ba_refinements``: the most rounds of each of the mapper's global bundle adjustments (None:
+    COLMAP's; :func:`~affineformer.sfm.database.mapping_options`). ``ba_tolerance``: the mapper's bundle
+    adjustments' (:func:`~affineformer.sfm.database.mapping_options`; 0: COLMAP's).
 
     Returns:
         (MergedMatches, number of verified pairs, ReconstructionSummary).
     """
     from .database import (  # imports pycolmap
         COLMAP_GLOBAL_BA_GROWTH,
+        COLMAP_GLOBAL_BA_REFINEMENTS,
         run_mapping,
         verify_matches,
         write_database,
@@ -203,10 +209,11 @@ def reconstruct_from_cache(
     verified = verify_matches(database, max_error=max_error, min_inliers=min_matches, num_threads=num_threads)
     clock.lap("verification")
     growth = COLMAP_GLOBAL_BA_GROWTH if global_ba_growth is None else global_ba_growth
+    rounds = COLMAP_GLOBAL_BA_REFINEMENTS if global_ba_refinements is None else global_ba_refinements
     summary = run_mapping(
         database, image_dir, output_dir / "sparse", num_threads=num_threads, max_error=max_error,
         global_ba_growth=growth, fixed_intrinsics=camera_params is not None,
-        release_intrinsics=prior_intrinsics,
+        release_intrinsics=prior_intrinsics, global_ba_refinements=rounds, ba_tolerance=ba_tolerance,
     )
     clock.lap("mapping")
     if summary.num_registered == 0 and retry_init_angle is not None:
@@ -215,6 +222,7 @@ def reconstruct_from_cache(
             database, image_dir, output_dir / "sparse", num_threads=num_threads, max_error=max_error,
             global_ba_growth=growth, init_min_tri_angle=retry_init_angle,
             fixed_intrinsics=camera_params is not None, release_intrinsics=prior_intrinsics,
+            global_ba_refinements=rounds, ba_tolerance=ba_tolerance,
         )
         clock.lap("mapping_retry")
     n_keypoints = sum(len(kp) for kp in merged.keypoints.values())
@@ -226,6 +234,7 @@ def reconstruct_from_cache(
         retry = run_mapping(
             database, image_dir, again, num_threads=num_threads, max_error=max_error,
             global_ba_growth=growth, init_min_tri_angle=summary.init_min_tri_angle, release_intrinsics=True,
+            global_ba_refinements=rounds, ba_tolerance=ba_tolerance,
         )
         if (retry.num_registered, retry.num_points3D) > (summary.num_registered, summary.num_points3D):
             old = output_dir / "sparse-free"

@@ -133,13 +133,19 @@ def track_table(rec) -> dict[int, list[tuple[int, int]]]:
     return tracks
 
 
-def adjustment_options(report: bool = False, fixed_intrinsics: bool = False):
+def adjustment_options(report: bool = False, fixed_intrinsics: bool = False, tolerance: float = 0.0):
     """pycolmap's bundle-adjustment options: the solver's report printed when ``report``; every
-    camera's intrinsics kept when ``fixed_intrinsics`` (known cameras)."""
+    camera's intrinsics kept when ``fixed_intrinsics`` (known cameras). ``tolerance``: the solver
+    stops when an iteration lowers the cost by less than this share of it (Ceres'
+    ``function_tolerance``; COLMAP's 0 runs on until the gradient tolerance or 100 iterations;
+    ``reconstruct --ba-tolerance``)."""
     import pycolmap
 
+    if not tolerance >= 0.0:
+        raise ValueError(f"bundle-adjustment tolerance must be at least 0, got {tolerance}")
     options = pycolmap.BundleAdjustmentOptions()
     options.print_summary = report
+    options.ceres.solver_options.function_tolerance = float(tolerance)
     if fixed_intrinsics:
         options.refine_focal_length = options.refine_principal_point = options.refine_extra_params = False
     return options
@@ -163,18 +169,19 @@ ROBUST_LOSSES = ("cauchy", "soft_l1", "huber")
 
 
 def robust_adjust(
-    rec, loss: str, scale: float, report: bool = False, fixed_intrinsics: bool = False, num_threads: int = -1
+    rec, loss: str, scale: float, report: bool = False, fixed_intrinsics: bool = False, num_threads: int = -1,
+    tolerance: float = 0.0,
 ) -> None:
     """One bundle adjustment of ``rec`` (pycolmap Reconstruction, in place) with a robust ``loss`` of
     :data:`ROBUST_LOSSES` at ``scale`` pixels instead of the squared loss: residuals well beyond the
     scale pull far less, so a few wrong observations of a track bend the model less
     (``reconstruct --final-robust``; docs/design.md "SfM defaults", round 16). ``num_threads``: the
-    solver's (-1: all)."""
+    solver's (-1: all). ``tolerance``: :func:`adjustment_options`'."""
     import pycolmap
 
     if loss not in ROBUST_LOSSES or not scale > 0:
         raise ValueError(f"robust loss not one of {ROBUST_LOSSES} or scale not positive: {loss}:{scale}")
-    options = adjustment_options(report, fixed_intrinsics)
+    options = adjustment_options(report, fixed_intrinsics, tolerance)
     options.ceres.loss_function_type = getattr(pycolmap.LossFunctionType, loss.upper())
     options.ceres.loss_function_scale = float(scale)
     options.ceres.solver_options.num_threads = int(num_threads)
@@ -182,14 +189,15 @@ def robust_adjust(
 
 
 def filter_and_adjust(
-    rec, max_error: float, report: bool = False, fixed_intrinsics: bool = False, passes: int = 1
+    rec, max_error: float, report: bool = False, fixed_intrinsics: bool = False, passes: int = 1,
+    tolerance: float = 0.0,
 ) -> int:
     """COLMAP's outlier filter at ``max_error`` pixels (every 3D point loses its observations
     reprojected farther, and points left with fewer than two or a triangulation angle below
     :data:`FILTER_MIN_TRI_ANGLE` go), then a bundle adjustment of ``rec`` (pycolmap Reconstruction,
     in place; :func:`adjustment_options`); ``passes`` times, stopping early after a pass that
     removes nothing (each adjustment moves the model, and more observations can cross the bound).
-    Returns the observations removed in all."""
+    ``tolerance``: :func:`adjustment_options`'. Returns the observations removed in all."""
     import pycolmap
 
     def observations() -> int:
@@ -200,7 +208,7 @@ def filter_and_adjust(
         pycolmap.ObservationManager(rec).filter_all_points3D(float(max_error), FILTER_MIN_TRI_ANGLE)
         if k > 0 and observations() == count:
             break  # nothing crossed the bound since the last adjustment: that model stands
-        bundle_adjust(rec, adjustment_options(report, fixed_intrinsics))
+        bundle_adjust(rec, adjustment_options(report, fixed_intrinsics, tolerance))
         count = observations()
     return first - count
 
@@ -208,7 +216,7 @@ def filter_and_adjust(
 def refine_reconstruction(
     rec, matcher, image_dir, rounds: int = 1, max_shift: float = MAX_SHIFT_PX, max_error: float | None = None,
     extend: bool = False, extend_views: int | None = None, passes: int | None = None,
-    fixed_intrinsics: bool = False,
+    fixed_intrinsics: bool = False, tolerance: float = 0.0,
 ) -> RefinementStats:
     """Refine the observations of ``rec`` (pycolmap Reconstruction, modified in place) with the
     ``matcher``'s network (:class:`affineformer.Matcher`: its loading, resizing and precision), then
@@ -220,13 +228,15 @@ def refine_reconstruction(
     ``extend``: after each round, :func:`extend_tracks` (needs ``max_error``), then bundle adjustment,
     the filter and bundle adjustment again; ``extend_views``: its ``max_views``. ``passes``: refiner passes
     per observation (None: the model's ``fine_iterations``). ``fixed_intrinsics``: every bundle adjustment
-    keeps the cameras' intrinsics (known cameras)."""
+    keeps the cameras' intrinsics (known cameras). ``tolerance``: every bundle adjustment's
+    (:func:`adjustment_options`)."""
     from pathlib import Path
 
     import pycolmap
     import torch
 
     from ..io import network_to_original
+    from ..model.sampling import window_ready
     from ..runtime import autocast
 
     if extend and max_error is None:
@@ -242,9 +252,9 @@ def refine_reconstruction(
         else:
             if len(maps) >= MAX_MAPS:
                 maps.popitem(last=False)
-            # fp32: the window reads sample in fp32 (model.sampling) and would otherwise convert the
-            # whole map on every read (a third of the extension's time); the values are the network's
-            maps[iid] = fine_map(model, loaded[iid].image, matcher.device, matcher.precision).float()
+            # fp32 and channels-last (model.sampling.window_ready): every map is read many times; the
+            # values are the network's
+            maps[iid] = window_ready(fine_map(model, loaded[iid].image, matcher.device, matcher.precision))
         return maps[iid]
 
     def to_net(iid: int, xy: np.ndarray) -> np.ndarray:
@@ -267,9 +277,9 @@ def refine_reconstruction(
     report = pycolmap.logging.minloglevel <= 0
 
     def adjust() -> None:
-        bundle_adjust(rec, adjustment_options(report, fixed_intrinsics))
+        bundle_adjust(rec, adjustment_options(report, fixed_intrinsics, tolerance))
         if max_error is not None:
-            filter_and_adjust(rec, max_error, report, fixed_intrinsics)
+            filter_and_adjust(rec, max_error, report, fixed_intrinsics, tolerance=tolerance)
 
     before = float(rec.compute_mean_reprojection_error())
     shifts: list[float] = []
