@@ -11,17 +11,8 @@ Prints both timings, their ratio and whether the outputs are the same to the bit
 from __future__ import annotations
 
 import argparse
-import time
 
-
-def best_of(fn, repeats: int) -> tuple[float, object]:
-    out = fn()  # warm-up
-    best = float("inf")
-    for _ in range(repeats):
-        t = time.perf_counter()
-        out = fn()
-        best = min(best, time.perf_counter() - t)
-    return best, out
+from refiner_blocks import best_of  # the sibling benchmark's best-of-N timer (run as a script from here)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -447,6 +447,24 @@ def test_filter_and_adjust_passes_repeat_until_nothing_crosses_the_bound(tmp_pat
     assert observations(settled) == left  # settled: nothing beyond the bound
 
 
+def _mapped_box(tmp_path):
+    """The box scene mapped from its exact matches (one camera, COLMAP on one thread): image names,
+    true camera centres ``(N, 3)`` in that order, and the mapping's summary."""
+    images, names, cams, gt = box_with_matches(tmp_path)
+    out = tmp_path / "out"
+    pairs = make_pairs(names, "exhaustive")
+    match_pairs(pairs, gt, out / "matches", "gt", progress=False)
+    _, _, summary = reconstruct_from_cache(pairs, images, out, "gt", camera_mode="single", num_threads=1)
+    return names, np.array([-R.T @ t for R, t in cams]), summary
+
+
+def _focal_and_centres(rec, names, true) -> tuple[float, float]:
+    """The first camera's focal length and the camera centres' residual to ``true`` after the best
+    similarity (:func:`_umeyama_residual`) of a reconstruction of the box."""
+    est = np.array([rec.find_image_with_name(n).projection_center() for n in names])
+    return float(next(iter(rec.cameras.values())).params[0]), _umeyama_residual(est, true)
+
+
 def test_robust_adjust_keeps_the_box_cameras_where_wrong_observations_bend_the_squared_loss(tmp_path):
     """``sfm.refine.robust_adjust`` (``reconstruct --final-robust``): a tenth of the box model's
     observations moved about 4 px bend a squared-loss bundle adjustment (the focal length more than
@@ -456,12 +474,7 @@ def test_robust_adjust_keeps_the_box_cameras_where_wrong_observations_bend_the_s
 
     from affineformer.sfm.refine import adjustment_options, robust_adjust
 
-    images, names, cams, gt = box_with_matches(tmp_path)
-    out = tmp_path / "out"
-    pairs = make_pairs(names, "exhaustive")
-    match_pairs(pairs, gt, out / "matches", "gt", progress=False)
-    _, _, summary = reconstruct_from_cache(pairs, images, out, "gt", camera_mode="single", num_threads=1)
-    true = np.array([-R.T @ t for R, t in cams])
+    names, true, summary = _mapped_box(tmp_path)
 
     def corrupted():
         rec, rng, moved = pycolmap.Reconstruction(str(summary.path)), np.random.default_rng(0), 0
@@ -473,16 +486,12 @@ def test_robust_adjust_keeps_the_box_cameras_where_wrong_observations_bend_the_s
         assert moved > 100
         return rec
 
-    def focal_and_centres(rec) -> tuple[float, float]:
-        est = np.array([rec.find_image_with_name(n).projection_center() for n in names])
-        return float(next(iter(rec.cameras.values())).params[0]), _umeyama_residual(est, true)
-
     squared = corrupted()
     pycolmap.bundle_adjustment(squared, adjustment_options())
     robust = corrupted()
     robust_adjust(robust, "cauchy", 0.25, num_threads=1)
-    f_sq, c_sq = focal_and_centres(squared)
-    f_rb, c_rb = focal_and_centres(robust)
+    f_sq, c_sq = _focal_and_centres(squared, names, true)
+    f_rb, c_rb = _focal_and_centres(robust, names, true)
     assert abs(f_sq - FOCAL) > 3.0  # the wrong observations do bend the squared loss
     assert abs(f_rb - FOCAL) < 1.0 and c_rb < 0.001 < c_sq
     with pytest.raises(ValueError, match="robust loss"):
@@ -504,12 +513,7 @@ def test_adjustment_tolerance_stops_early_at_the_same_optimum(tmp_path):
     )
 
     pycolmap = import_pycolmap()
-    images, names, cams, gt = box_with_matches(tmp_path)
-    out = tmp_path / "out"
-    pairs = make_pairs(names, "exhaustive")
-    match_pairs(pairs, gt, out / "matches", "gt", progress=False)
-    _, _, summary = reconstruct_from_cache(pairs, images, out, "gt", camera_mode="single", num_threads=1)
-    true = np.array([-R.T @ t for R, t in cams])
+    names, true, summary = _mapped_box(tmp_path)
 
     def displaced():
         rec, rng = pycolmap.Reconstruction(str(summary.path)), np.random.default_rng(0)
@@ -520,14 +524,13 @@ def test_adjustment_tolerance_stops_early_at_the_same_optimum(tmp_path):
         return rec
 
     def state(rec):
-        est = np.array([rec.find_image_with_name(n).projection_center() for n in names])
-        focal = float(next(iter(rec.cameras.values())).params[0])
+        focal, centres = _focal_and_centres(rec, names, true)
         errors = []  # the reprojection errors as they are now (the model's stored ones may be older)
         for iid in rec.reg_image_ids():
             obs = [p for p in rec.images[iid].points2D if p.has_point3D()]
             proj, _ = project(rec, iid, np.array([rec.points3D[p.point3D_id].xyz for p in obs]))
             errors.append(np.linalg.norm(proj - np.array([p.xy for p in obs]), axis=1))
-        return focal, _umeyama_residual(est, true), float(np.concatenate(errors).mean())
+        return focal, centres, float(np.concatenate(errors).mean())
 
     options = adjustment_options(tolerance=1e-6)
     assert options.ceres.solver_options.function_tolerance == 1e-6
