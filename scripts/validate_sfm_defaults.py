@@ -98,7 +98,8 @@ ROUNDS: dict[int, dict[str, tuple[list[str], str]]] = {
             ["--final-robust", "cauchy:0.25", "--final-max-error", "0.3", "--final-passes", "3"],
             "deficit-accuracy"),
     },
-    17: {  # faster bundle adjustments (issue 19's time bar); at most one is adopted (the higher AUC@5)
+    17: {  # faster bundle adjustments (issue 19's time bar); at most one is adopted (the higher AUC@5); the
+        # second try judged the second alone (--only-combined) and adopted it
         "ba-tolerance-1e-6": (["--ba-tolerance", "1e-6"], "speed"),
         "ba-tolerance-1e-6-global-ba-refinements-1": (
             ["--ba-tolerance", "1e-6", "--global-ba-refinements", "1"], "speed"),

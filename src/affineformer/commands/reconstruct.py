@@ -37,8 +37,10 @@ KEYPOINT_STRIDE = 1
 #: same pooled AUC@5 on the validation sequences, 85.4 -> 85.5, in 15 % less time end to end).
 GLOBAL_BA_GROWTH = 2.0
 #: the most rounds (adjust, re-triangulate, filter) of each of the mapper's global bundle adjustments
-#: (``sfm.database.mapping_options``; COLMAP's is 5); docs/design.md "SfM defaults", round 17.
-GLOBAL_BA_REFINEMENTS = 5
+#: (``sfm.database.mapping_options``; COLMAP's is 5): 1, with ``BA_TOLERANCE`` below (docs/design.md
+#: "SfM defaults", round 17's second try: pooled AUC@5 99.3 -> 99.4 on three validation sequences in
+#: 17 % less time end to end).
+GLOBAL_BA_REFINEMENTS = 1
 #: extend the refined tracks into covisible views by default (``sfm.refine.extend_tracks``; docs/design.md
 #: "SfM defaults", round 7's combination: pooled AUC@5 85.4 -> 87.3 on the validation sequences).
 EXTEND_TRACKS = True
@@ -68,9 +70,9 @@ FINAL_PASSES = 3
 FINAL_ROBUST: tuple[str, float] | tuple[()] = ("cauchy", 0.25)
 #: every bundle adjustment (the mapper's local and global ones, the track refinement's and extension's,
 #: the final stages') stops when an iteration lowers the cost by less than this share (Ceres' function
-#: tolerance; 0: COLMAP's, which runs on to the gradient tolerance or 100 iterations); docs/design.md
-#: "SfM defaults", round 17.
-BA_TOLERANCE = 0.0
+#: tolerance; 0: COLMAP's, which runs on to the gradient tolerance or 100 iterations): 1e-6, Ceres' own
+#: default (docs/design.md "SfM defaults", round 17's second try, with ``GLOBAL_BA_REFINEMENTS`` 1).
+BA_TOLERANCE = 1e-6
 #: map with the cameras' prior intrinsics fixed, then free them (docs/design.md "SfM defaults", round 14).
 MAP_PRIOR_INTRINSICS = False
 #: a mapped model with fewer 3D points than this share of the merged keypoints has probably collapsed:
@@ -169,7 +171,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--global-ba-refinements", type=int, default=GLOBAL_BA_REFINEMENTS, metavar="N",
         help="the most rounds (adjust, re-triangulate, filter) of each of the mapper's global bundle "
-        f"adjustments (COLMAP's ba_global_max_refinements; default {GLOBAL_BA_REFINEMENTS}); fewer is faster",
+        f"adjustments (COLMAP's ba_global_max_refinements, 5 there; default {GLOBAL_BA_REFINEMENTS}); "
+        "fewer is faster",
     )
     p.add_argument(
         "--refine-tracks", type=int, default=None, metavar="ROUNDS",
@@ -229,7 +232,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="every bundle adjustment (the mapper's, the track refinement's and extension's, the final "
         "stages') stops when an iteration lowers the cost by less than SHARE of it (Ceres' "
         "function_tolerance; default "
-        f"{BA_TOLERANCE:g}, COLMAP's: until the gradient tolerance or 100 iterations); larger is faster",
+        f"{BA_TOLERANCE:g}; 0: COLMAP's, on to the gradient tolerance or 100 iterations); larger is faster",
     )
     p.add_argument(
         "--refine-passes", type=int, default=0, metavar="N",
