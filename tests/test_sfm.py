@@ -377,6 +377,42 @@ def test_mapping_recovers_box_cameras(tmp_path):
         mapping_options(ba_tolerance=-1.0)
 
 
+def test_global_mapper_recovers_box_cameras(tmp_path, monkeypatch):
+    """The global mapper (GLOMAP in pycolmap) on the box scene's exact correspondences: all four views,
+    the true camera centres up to a similarity, sub-pixel error; positioned on a subset of 50 tracks per
+    view, the re-triangulation still brings back as many points as with every track."""
+    from affineformer.sfm.database import global_options
+
+    images, names, cams, gt = box_with_matches(tmp_path)
+    out = tmp_path / "out"
+    pairs = make_pairs(names, "exhaustive")
+    match_pairs(pairs, gt, out / "matches", "gt", progress=False)
+    pycolmap = import_pycolmap()
+    calls = []  # the real global mapper ran, through a recording wrapper
+    real = pycolmap.global_mapping
+    monkeypatch.setattr(pycolmap, "global_mapping", lambda *a, **k: calls.append(a) or real(*a, **k))
+    true = np.array([-R.T @ t for R, t in cams])
+    points = {}
+    for tracks in (None, 50):
+        _, verified, summary = reconstruct_from_cache(pairs, images, out, "gt", camera_mode="single",
+                                                      mapper="global", tracks_per_view=tracks)
+        assert verified == 6
+        assert summary.num_registered == 4 and summary.num_points3D > 300
+        assert summary.mean_reprojection_error < 1.0
+        rec = pycolmap.Reconstruction(str(summary.path))
+        est = np.array([rec.find_image_with_name(n).projection_center() for n in names])
+        assert _umeyama_residual(est, true) < 0.02
+        points[tracks] = summary.num_points3D
+    assert points[50] >= 0.95 * points[None] and len(calls) == 2
+    assert global_options(tracks_per_view=50).mapper.track_required_tracks_per_view == 50
+    fixed = global_options(fixed_intrinsics=True).mapper.bundle_adjustment
+    assert not (fixed.refine_focal_length or fixed.refine_principal_point or fixed.refine_extra_params)
+    with pytest.raises(ValueError, match="tracks_per_view"):
+        global_options(tracks_per_view=0)
+    with pytest.raises(ValueError, match="mapper"):
+        run_mapping(out / "database.db", images, tmp_path / "bad", mapper="hierarchical")
+
+
 def test_filter_and_adjust_removes_exactly_the_observations_beyond_the_bound(tmp_path):
     """``sfm.refine.filter_and_adjust`` on the box model: it removes every observation reprojected
     farther than the bound (and the rest of any point left with one), nothing else, and the bundle

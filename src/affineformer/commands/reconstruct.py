@@ -73,6 +73,11 @@ FINAL_ROBUST: tuple[str, float] | tuple[()] = ("cauchy", 0.25)
 #: tolerance; 0: COLMAP's, which runs on to the gradient tolerance or 100 iterations): 1e-6, Ceres' own
 #: default (docs/design.md "SfM defaults", round 17's second try, with ``GLOBAL_BA_REFINEMENTS`` 1).
 BA_TOLERANCE = 1e-6
+#: the mapper (``sfm.database.MAPPERS``): COLMAP's incremental one.
+MAPPER = "incremental"
+#: with ``--mapper global``: the global positioning uses enough tracks for every image to see this many
+#: (``sfm.database.global_options``; docs/logs/sfm/global-mapper-dev.txt).
+TRACKS_PER_VIEW = 1000
 #: map with the cameras' prior intrinsics fixed, then free them (docs/design.md "SfM defaults", round 14).
 MAP_PRIOR_INTRINSICS = False
 #: a mapped model with fewer 3D points than this share of the merged keypoints has probably collapsed:
@@ -161,6 +166,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--colmap-threads", type=int, default=-1, metavar="N",
         help="threads of COLMAP's geometric verification and mapping (default -1: all)",
+    )
+    p.add_argument(
+        "--mapper", choices=("incremental", "global"), default=MAPPER,
+        help="COLMAP's incremental mapper, or its global one (GLOMAP: rotation averaging, then all cameras "
+        f"and points positioned at once, then bundle adjustment; default {MAPPER})",
+    )
+    p.add_argument(
+        "--tracks-per-view", type=int, default=TRACKS_PER_VIEW, metavar="N",
+        help="with --mapper global: position cameras and points on a subset of the tracks, enough for every "
+        f"image to see N of them (GLOMAP's track_required_tracks_per_view; default {TRACKS_PER_VIEW}; 0: "
+        "every track, slower); the re-triangulation afterwards restores the rest",
     )
     p.add_argument(
         "--global-ba-growth", type=float, default=GLOBAL_BA_GROWTH, metavar="F",
@@ -345,6 +361,8 @@ def settle_options(args: argparse.Namespace) -> None:
         raise UserError(f"--ba-tolerance must be at least 0, got {args.ba_tolerance:g}")
     if args.global_ba_refinements < 1:
         raise UserError(f"--global-ba-refinements must be at least 1, got {args.global_ba_refinements}")
+    if args.tracks_per_view < 0:
+        raise UserError(f"--tracks-per-view must be at least 0, got {args.tracks_per_view}")
     if not args.global_ba_growth > 1.0:
         raise UserError(f"--global-ba-growth must be above 1, got {args.global_ba_growth}")
 
@@ -417,6 +435,8 @@ def run(args: argparse.Namespace) -> int:
             collapse_share=args.retry_collapsed or None,
             global_ba_refinements=args.global_ba_refinements,
             ba_tolerance=args.ba_tolerance,
+            mapper=args.mapper,
+            tracks_per_view=args.tracks_per_view or None,
         )
     if args.export_hloc is not None:
         from ..sfm.hloc_io import write_hloc

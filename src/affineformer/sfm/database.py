@@ -31,6 +31,10 @@ COLMAP_INIT_MIN_TRI_ANGLE = 16.0
 #: COLMAP's most rounds of each global bundle adjustment of the mapper (``ba_global_max_refinements``:
 #: adjust, re-triangulate, filter, again while the model still changes).
 COLMAP_GLOBAL_BA_REFINEMENTS = 5
+#: the mappers :func:`run_mapping` runs: COLMAP's incremental one, and its global one (GLOMAP, Pan et
+#: al. ECCV 2024, part of COLMAP since 3.12): rotation averaging, global positioning of cameras and
+#: points, then bundle adjustment and re-triangulation.
+MAPPERS = ("incremental", "global")
 
 
 def import_pycolmap() -> Any:
@@ -196,6 +200,43 @@ def mapping_options(
     return options
 
 
+def global_options(
+    fixed_intrinsics: bool = False, tracks_per_view: int | None = None, max_error: float | None = None,
+    focal: float | None = None,
+):
+    """pycolmap's global-pipeline options (GLOMAP's own values), seeded. ``tracks_per_view``: the global
+    positioning and its bundle adjustment use a subset of the tracks, enough for every image to see at
+    least this many (GLOMAP's ``track_required_tracks_per_view``; None: every track), and the
+    re-triangulation afterwards brings back the correspondences of all of them. The positioning's
+    cost grows with the tracks, and a semi-dense model has many: on a 40-frame sequence of 83 k
+    points it took 167 s with every track and 9 s with 1000 per view (docs/logs/sfm/global-mapper-dev.txt).
+    ``fixed_intrinsics``: the bundle adjustments keep every camera's intrinsics. ``max_error``: a pixel
+    bound for the re-triangulation's merging and completion of tracks and, over ``focal`` (pixels,
+    the cameras' prior), for the mapper's track filter, which works in normalised image units (GLOMAP's
+    own: 15 px and 0.01); None keeps GLOMAP's."""
+    pycolmap = import_pycolmap()
+    options = pycolmap.GlobalPipelineOptions()
+    options.random_seed = 0
+    options.mapper.random_seed = 0
+    options.mapper.rotation_averaging.random_seed = 0
+    options.mapper.global_positioning.random_seed = 0
+    options.mapper.retriangulation.random_seed = 0
+    if tracks_per_view is not None:
+        if int(tracks_per_view) < 1:
+            raise ValueError(f"tracks_per_view must be at least 1, got {tracks_per_view}")
+        options.mapper.track_required_tracks_per_view = int(tracks_per_view)
+    if max_error is not None:
+        if not (max_error > 0 and focal is not None and focal > 0):
+            raise ValueError(f"max_error and focal must be positive, got {max_error} and {focal}")
+        options.mapper.retriangulation.merge_max_reproj_error = float(max_error)
+        options.mapper.retriangulation.complete_max_reproj_error = float(max_error)
+        options.mapper.max_normalized_reproj_error = float(max_error) / float(focal)
+    if fixed_intrinsics:
+        ba = options.mapper.bundle_adjustment
+        ba.refine_focal_length = ba.refine_principal_point = ba.refine_extra_params = False
+    return options
+
+
 def run_mapping(
     database_path: str | Path,
     image_dir: str | Path,
@@ -209,8 +250,11 @@ def run_mapping(
     release_intrinsics: bool = False,
     global_ba_refinements: int = COLMAP_GLOBAL_BA_REFINEMENTS,
     ba_tolerance: float = 0.0,
+    mapper: str = "incremental",
+    tracks_per_view: int | None = None,
 ) -> ReconstructionSummary:
-    """Incremental mapping; models are written to ``output_dir/0``, ``1``, ... (largest first).
+    """Incremental or global mapping (``mapper``, one of :data:`MAPPERS`); models are written to
+    ``output_dir/0``, ``1``, ... (largest first).
 
     ``min_model_size`` defaults to ``min(10, number of images)`` so that small scenes still count.
     ``num_threads``: COLMAP's threads (-1: all). ``max_error``, ``global_ba_growth``,
@@ -220,17 +264,27 @@ def run_mapping(
     larger image side), then give every model one bundle adjustment with them free
     (``reconstruct --map-prior-intrinsics``): a focal length estimated while few views are registered
     can drift far on footage of small rotation, and the model built on it does not recover.
+
+    ``mapper="global"``: :func:`global_options` (``tracks_per_view``, ``fixed_intrinsics``,
+    ``max_error`` over the cameras' mean prior focal length, ``num_threads`` and the seed; the
+    incremental mapper's growth factors and initial angle do not apply).
     """
     pycolmap = import_pycolmap()
+    if mapper not in MAPPERS:
+        raise ValueError(f"mapper must be one of {MAPPERS}, got {mapper!r}")
     database_path, output_dir = Path(database_path), Path(output_dir)
     db = pycolmap.Database.open(str(database_path))
     try:
         num_images = int(db.num_images())
+        focal = float(np.mean([c.mean_focal_length() for c in db.read_all_cameras()] or [1.0]))
     finally:
         db.close()
     fixed = fixed_intrinsics or release_intrinsics
-    options = mapping_options(max_error, global_ba_growth, init_min_tri_angle, fixed, global_ba_refinements,
-                              ba_tolerance)
+    if mapper == "global":
+        options = global_options(fixed, tracks_per_view, max_error, focal)
+    else:
+        options = mapping_options(max_error, global_ba_growth, init_min_tri_angle, fixed,
+                                  global_ba_refinements, ba_tolerance)
     options.min_model_size = int(min_model_size or max(2, min(10, num_images)))
     options.num_threads = int(num_threads)
 
@@ -238,7 +292,8 @@ def run_mapping(
     work = unique_temp_path(output_dir)
     work.mkdir()
     try:
-        models = pycolmap.incremental_mapping(str(database_path), str(image_dir), str(work), options)
+        run = pycolmap.global_mapping if mapper == "global" else pycolmap.incremental_mapping
+        models = run(str(database_path), str(image_dir), str(work), options)
         ranked = sorted(models.values(), key=lambda r: (r.num_reg_images(), r.num_points3D()), reverse=True)
         if release_intrinsics and not fixed_intrinsics:
             from .refine import adjustment_options, bundle_adjust

@@ -143,6 +143,8 @@ def reconstruct_from_cache(
     collapse_share: float | None = None,
     global_ba_refinements: int | None = None,
     ba_tolerance: float = 0.0,
+    mapper: str = "incremental",
+    tracks_per_view: int | None = None,
 ) -> tuple[MergedMatches, int, ReconstructionSummary]:
     """Merge the cached pairs with at least ``min_matches`` matches of confidence ``min_confidence``
     or more, write and verify the database, map.
@@ -169,7 +171,10 @@ def reconstruct_from_cache(
     retry; timing ``mapping_prior_retry``; the summary's ``collapsed_points3D`` says it ran).
     ``global_ba_refinements``: the most rounds of each of the mapper's global bundle adjustments (None:
     COLMAP's; :func:`~affineformer.sfm.database.mapping_options`). ``ba_tolerance``: the mapper's bundle
-    adjustments' (:func:`~affineformer.sfm.database.mapping_options`; 0: COLMAP's).
+    adjustments' (:func:`~affineformer.sfm.database.mapping_options`; 0: COLMAP's). ``mapper``:
+    ``"incremental"`` or ``"global"`` (:func:`~affineformer.sfm.database.run_mapping`; the global one has
+    no initial pair, so ``retry_init_angle`` does not apply to it); ``tracks_per_view``: the global
+    mapper's (:func:`~affineformer.sfm.database.global_options`).
 
     Returns:
         (MergedMatches, number of verified pairs, ReconstructionSummary).
@@ -214,9 +219,10 @@ def reconstruct_from_cache(
         database, image_dir, output_dir / "sparse", num_threads=num_threads, max_error=max_error,
         global_ba_growth=growth, fixed_intrinsics=camera_params is not None,
         release_intrinsics=prior_intrinsics, global_ba_refinements=rounds, ba_tolerance=ba_tolerance,
+        mapper=mapper, tracks_per_view=tracks_per_view,
     )
     clock.lap("mapping")
-    if summary.num_registered == 0 and retry_init_angle is not None:
+    if summary.num_registered == 0 and retry_init_angle is not None and mapper == "incremental":
         logger.info("the mapping registered nothing: again from a %g degree initial bound", retry_init_angle)
         summary = run_mapping(
             database, image_dir, output_dir / "sparse", num_threads=num_threads, max_error=max_error,
@@ -234,7 +240,8 @@ def reconstruct_from_cache(
         retry = run_mapping(
             database, image_dir, again, num_threads=num_threads, max_error=max_error,
             global_ba_growth=growth, init_min_tri_angle=summary.init_min_tri_angle, release_intrinsics=True,
-            global_ba_refinements=rounds, ba_tolerance=ba_tolerance,
+            global_ba_refinements=rounds, ba_tolerance=ba_tolerance, mapper=mapper,
+            tracks_per_view=tracks_per_view,
         )
         if (retry.num_registered, retry.num_points3D) > (summary.num_registered, summary.num_points3D):
             old = output_dir / "sparse-free"
