@@ -260,6 +260,9 @@ def test_reconstruct_shards_resume_and_database(tmp_path, capsys):
     assert main([*common, *after]) in (0, 1)
     printed = capsys.readouterr().out
     assert "matched 0 pair(s), 3 already cached" in printed
+    # and the global mapper, from the same cache
+    assert main([*common, "--mapper", "global", "--tracks-per-view", "500"]) in (0, 1)
+    assert "matched 0 pair(s), 3 already cached" in capsys.readouterr().out
 
 
 def test_prewarp_option(tmp_path, images, capsys):

@@ -974,10 +974,12 @@ def test_reconstruct_defaults_of_the_sfm_rounds():
         ns = cli.build_parser().parse_args(["reconstruct", "a", "b", *bad])
         with pytest.raises(UserError, match="--final-(max-error|passes)"):
             settle_options(ns)
-    for flag, bad in (("--ba-tolerance", "-1e-6"), ("--global-ba-refinements", "0")):
+    for flag, bad in (("--ba-tolerance", "-1e-6"), ("--global-ba-refinements", "0"), ("--tracks-per-view", "-1")):
         ns = cli.build_parser().parse_args(["reconstruct", "a", "b", f"{flag}={bad}"])
         with pytest.raises(UserError, match=flag):
             settle_options(ns)
+    with pytest.raises(SystemExit):  # the parser refuses an unknown mapper
+        cli.build_parser().parse_args(["reconstruct", "a", "b", "--mapper", "hierarchical"])
 
 
 def _max_observation_error(model_dir) -> float:

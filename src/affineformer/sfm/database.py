@@ -1,4 +1,5 @@
-"""Write merged matches to a COLMAP database, verify them and run incremental mapping (pycolmap).
+"""Write merged matches to a COLMAP database, verify them and map them (pycolmap's incremental or
+global mapper).
 
 Coordinates: affineformer keypoints put the centre of the top-left pixel at ``(0, 0)``; COLMAP puts
 the image corner there (pixel centre at ``(0.5, 0.5)``), so ``+0.5`` is added when writing.
