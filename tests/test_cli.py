@@ -261,7 +261,8 @@ def test_reconstruct_shards_resume_and_database(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "matched 0 pair(s), 3 already cached" in printed
     # and the global mapper, from the same cache
-    assert main([*common, "--mapper", "global", "--tracks-per-view", "500"]) in (0, 1)
+    again = ["--mapper", "global", "--tracks-per-view", "500", "--retry-partial", "0.5"]
+    assert main([*common, *again]) in (0, 1)
     assert "matched 0 pair(s), 3 already cached" in capsys.readouterr().out
 
 

@@ -674,15 +674,70 @@ def test_low_parallax_maps_only_with_the_retry_from_a_lower_initial_angle(tmp_pa
     assert abs(next(iter(rec.cameras.values())).focal_length - FOCAL) < 0.02 * FOCAL
 
 
+def test_global_retry_maps_a_failed_incremental_mapping_again(tmp_path):
+    """``partial_share`` (``reconstruct --retry-partial``): the low-parallax box views, with the
+    incremental mapper's own retry off, register nothing; the global mapper, which needs no initial
+    pair, then registers all four with the true camera centres (up to a similarity), and that model is
+    the one kept on disk. A mapping that registers every image is not mapped again, and of two
+    mappings the one with more images, then points, is kept (the first on a tie)."""
+    from affineformer.sfm.pipeline import keep_larger, partially_registered
+
+    assert partially_registered(13, 40, 0.9) and not partially_registered(40, 40, 0.9)
+    assert partially_registered(0, 4, 0.9) and not partially_registered(0, 0, 0.9)
+    assert not partially_registered(36, 40, 0.9) and partially_registered(35, 40, 0.9)
+    images, names, cams, gt = box_with_matches(tmp_path, azimuths=(40.0, 43.0))
+    pairs = make_pairs(names, "exhaustive")
+    summaries, timings = {}, {}
+    for share in (None, 0.9):
+        out = tmp_path / f"out-{share}"
+        match_pairs(pairs, gt, out / "matches", "gt", progress=False)
+        timings[share] = {}
+        _, _, summaries[share] = reconstruct_from_cache(
+            pairs, images, out, "gt", camera_mode="single", max_error=1.0, retry_init_angle=None,
+            partial_share=share, timings=timings[share], num_threads=1,
+        )
+    assert summaries[None].num_registered == 0 and "mapping_global_retry" not in timings[None]
+    retried = summaries[0.9]
+    assert "mapping_global_retry" in timings[0.9] and retried.partial_registered == 0
+    assert retried.num_registered == 4 and retried.mapper == "global"
+    assert retried.path == tmp_path / "out-0.9" / "sparse" / "0"
+    assert sorted(p.name for p in (tmp_path / "out-0.9").glob("sparse*")) == ["sparse"]
+    rec = import_pycolmap().Reconstruction(str(retried.path))
+    assert rec.num_reg_images() == 4 and rec.num_points3D() == retried.num_points3D
+    est = np.array([rec.find_image_with_name(n).projection_center() for n in names])
+    assert _umeyama_residual(est, np.array([-R.T @ t for R, t in cams])) < 0.02
+    # (its focal length is far off at 1 degree between views; the incremental retry from 4 degrees,
+    # which runs first by default, recovers it: test_low_parallax_maps_only_with_the_retry_...)
+    # a healthy mapping is not mapped again
+    (tmp_path / "healthy").mkdir()
+    images, names, _, gt = box_with_matches(tmp_path / "healthy")
+    pairs = make_pairs(names, "exhaustive")
+    out, t = tmp_path / "healthy" / "out", {}
+    match_pairs(pairs, gt, out / "matches", "gt", progress=False)
+    _, _, healthy = reconstruct_from_cache(pairs, images, out, "gt", camera_mode="single", partial_share=0.9,
+                                           timings=t)
+    assert healthy.num_registered == 4 and healthy.partial_registered is None
+    assert "mapping_global_retry" not in t
+    # keep_larger on a tie keeps the first and removes the other folder
+    import shutil
+
+    shutil.copytree(out / "sparse", out / "sparse-copy")
+    kept = keep_larger(healthy, healthy, out / "sparse", out / "sparse-copy", partial_registered=4)
+    assert kept.path == healthy.path and kept.partial_registered == 4 and not (out / "sparse-copy").exists()
+
+
 def test_reconstruct_retries_a_low_parallax_mapping_and_says_so(tmp_path, capsys):
     """``affineformer reconstruct --merge`` on cached exact matches of the low-parallax box views (1
-    degree apart): the default retry maps them (exit 0, and it says the first mapping failed);
-    ``--retry-init-angle 0`` fails with a one-line error and exit 1."""
+    degree apart): the default retry maps them (exit 0, and it says the first mapping failed); with
+    ``--retry-init-angle 0`` the global retry maps them and says so; with ``--retry-partial 0`` as well
+    it fails with a one-line error and exit 1."""
     from affineformer import cli
     from affineformer.commands.reconstruct import matcher_settings, settle_options
 
     images, names, _, gt = box_with_matches(tmp_path, azimuths=(40.0, 43.0))
-    for extra, code in (([], 0), (["--retry-init-angle", "0"], 1)):
+    cases = (([], 0), (["--retry-init-angle", "0"], 0),
+             (["--retry-init-angle", "0", "--retry-partial", "0"], 1))
+    for extra, code in cases:
         out = tmp_path / f"out{len(extra)}"
         argv = ["reconstruct", str(images), str(out), "--merge", "--camera-mode", "single", "--quiet",
                 "--refine-tracks", "0", *extra]
@@ -692,8 +747,13 @@ def test_reconstruct_retries_a_low_parallax_mapping_and_says_so(tmp_path, capsys
         match_pairs(pairs, gt, out / "matches", matcher_settings(args), progress=False)
         assert cli.main(argv) == code
         captured = capsys.readouterr()
-        if code == 0:
+        if code == 0 and not extra:
             assert "first mapping registered nothing" in captured.out
+            assert "registered 4/4 images" in captured.out and "global mapper" not in captured.out
+        elif code == 0:  # without the incremental retry, the global retry (--retry-partial) maps them
+            assert "first mapping registered nothing" not in captured.out
+            assert ("the incremental mapping registered 0 of 4 images, below --retry-partial's 90 %; mapped "
+                    "again with the global mapper: kept the global mapper's model") in captured.out
             assert "registered 4/4 images" in captured.out
         else:
             assert captured.err.strip().splitlines()[-1] == (
@@ -974,7 +1034,8 @@ def test_reconstruct_defaults_of_the_sfm_rounds():
         ns = cli.build_parser().parse_args(["reconstruct", "a", "b", *bad])
         with pytest.raises(UserError, match="--final-(max-error|passes)"):
             settle_options(ns)
-    for flag, bad in (("--ba-tolerance", "-1e-6"), ("--global-ba-refinements", "0"), ("--tracks-per-view", "-1")):
+    for flag, bad in (("--ba-tolerance", "-1e-6"), ("--global-ba-refinements", "0"),
+                      ("--tracks-per-view", "-1"), ("--retry-partial", "1.5")):
         ns = cli.build_parser().parse_args(["reconstruct", "a", "b", f"{flag}={bad}"])
         with pytest.raises(UserError, match=flag):
             settle_options(ns)

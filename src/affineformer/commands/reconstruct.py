@@ -78,6 +78,12 @@ MAPPER = "incremental"
 #: with ``--mapper global``: the global positioning uses enough tracks for every image to see this many
 #: (``sfm.database.global_options``; docs/logs/sfm/global-mapper-dev.txt).
 TRACKS_PER_VIEW = 1000
+#: where the incremental mapping (after its retries) registers fewer than this share of the images, map
+#: once more with the global mapper and keep the model with more images, then points (``--retry-partial``;
+#: docs/design.md "SfM defaults", "The global retry": validation sequence street-808 registers 13 of 40
+#: with the incremental mapper, AUC@5 9.1, and all 40 with the global one, 70.4; every other mapping of
+#: today's defaults on the validation and benchmark sequences registers all its images).
+PARTIAL_SHARE = 0.9
 #: map with the cameras' prior intrinsics fixed, then free them (docs/design.md "SfM defaults", round 14).
 MAP_PRIOR_INTRINSICS = False
 #: a mapped model with fewer 3D points than this share of the merged keypoints has probably collapsed:
@@ -158,6 +164,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "focal length drifted while few views were registered), map once more with the prior intrinsics "
         "fixed, then freed, and keep the model with more images, then points (as --map-prior-intrinsics "
         f"does; default {COLLAPSED_SHARE:g}; 0: no retry)",
+    )
+    p.add_argument(
+        "--retry-partial", type=float, default=PARTIAL_SHARE, metavar="SHARE",
+        help="if the incremental mapping registers fewer than SHARE of the images, map once more with the "
+        "global mapper (no initial pair needed) and keep the model with more images, then points (default "
+        f"{PARTIAL_SHARE:g}; 0: no retry)",
     )
     add_matcher_arguments(
         p, MIN_CONFIDENCE, ", chosen on validation sequences, docs/design.md 'SfM defaults'; applied to the "
@@ -350,6 +362,8 @@ def settle_options(args: argparse.Namespace) -> None:
         raise UserError(f"--min-matches must be at least 1, got {args.min_matches}")
     from ..sfm.database import COLMAP_INIT_MIN_TRI_ANGLE
 
+    if not 0.0 <= args.retry_partial <= 1.0:
+        raise UserError(f"--retry-partial must be a share in [0, 1], got {args.retry_partial:g}")
     if not 0.0 <= args.retry_collapsed <= 1.0:
         raise UserError(f"--retry-collapsed must be a share in [0, 1], got {args.retry_collapsed:g}")
     if not 0.0 <= args.retry_init_angle < COLMAP_INIT_MIN_TRI_ANGLE:
@@ -437,6 +451,7 @@ def run(args: argparse.Namespace) -> int:
             ba_tolerance=args.ba_tolerance,
             mapper=args.mapper,
             tracks_per_view=args.tracks_per_view or None,
+            partial_share=args.retry_partial or None,
         )
     if args.export_hloc is not None:
         from ..sfm.hloc_io import write_hloc
@@ -453,6 +468,8 @@ def run(args: argparse.Namespace) -> int:
         write_timings(output, timings)
         angle = args.retry_init_angle
         retried = f" (also from a {angle:g} degree initial angle)" if angle else ""
+        if summary.partial_registered is not None:
+            retried += " (also with the global mapper)"
         print(f"reconstruction failed: COLMAP could not register any image pair{retried}", file=sys.stderr)
         return 1
     if "mapping_retry" in timings:
@@ -467,6 +484,12 @@ def run(args: argparse.Namespace) -> int:
               f"{100.0 * summary.collapsed_points3D / n_kp:.1f} % of the merged keypoints, below "
               f"--retry-collapsed's {100 * args.retry_collapsed:g} %); mapped again on the prior "
               f"intrinsics: {kept}")
+    if summary.partial_registered is not None:
+        kept = ("kept the global mapper's model" if summary.mapper == "global" else
+                "the global mapper registered no more; kept the first model")
+        print(f"the incremental mapping registered {summary.partial_registered} of {summary.num_images} "
+              f"images, below --retry-partial's {100 * args.retry_partial:g} %; mapped again with the global "
+              f"mapper: {kept}")
     print(f"{summary}; model in {summary.path}")
     given = (args.map_prior_intrinsics or summary.collapsed_points3D is not None
              or getattr(args, "camera_params", None) is not None)

@@ -72,6 +72,10 @@ class ReconstructionSummary:
     prior_intrinsics: bool = False
     #: 3D points of the free mapping when the collapse retry mapped again (None: no retry ran)
     collapsed_points3D: int | None = None
+    #: which mapper made this model (:data:`MAPPERS`)
+    mapper: str = "incremental"
+    #: images the incremental mapping registered when the global retry mapped again (None: no retry ran)
+    partial_registered: int | None = None
 
     def __str__(self) -> str:
         return (
@@ -315,7 +319,7 @@ def run_mapping(
     prior = release_intrinsics and not fixed_intrinsics
     if not ranked:
         return ReconstructionSummary(num_images, 0, 0, float("nan"), 0, None, float(init_min_tri_angle),
-                                     prior)
+                                     prior, mapper=mapper)
     best = ranked[0]
     return ReconstructionSummary(
         num_images=num_images,
@@ -326,4 +330,5 @@ def run_mapping(
         path=output_dir / "0",
         init_min_tri_angle=float(init_min_tri_angle),
         prior_intrinsics=prior,
+        mapper=mapper,
     )

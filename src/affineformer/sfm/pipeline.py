@@ -145,6 +145,7 @@ def reconstruct_from_cache(
     ba_tolerance: float = 0.0,
     mapper: str = "incremental",
     tracks_per_view: int | None = None,
+    partial_share: float | None = None,
 ) -> tuple[MergedMatches, int, ReconstructionSummary]:
     """Merge the cached pairs with at least ``min_matches`` matches of confidence ``min_confidence``
     or more, write and verify the database, map.
@@ -174,7 +175,11 @@ def reconstruct_from_cache(
     adjustments' (:func:`~affineformer.sfm.database.mapping_options`; 0: COLMAP's). ``mapper``:
     ``"incremental"`` or ``"global"`` (:func:`~affineformer.sfm.database.run_mapping`; the global one has
     no initial pair, so ``retry_init_angle`` does not apply to it); ``tracks_per_view``: the global
-    mapper's (:func:`~affineformer.sfm.database.global_options`).
+    mapper's (:func:`~affineformer.sfm.database.global_options`). ``partial_share``: if the incremental
+    mapping (after its retries) registers fewer than this share of the images, map once more with the
+    global mapper (which needs no initial pair) and keep the model with more registered images, then
+    more 3D points (:func:`partially_registered`; None: no retry; timing ``mapping_global_retry``; the
+    summary's ``partial_registered`` says it ran).
 
     Returns:
         (MergedMatches, number of verified pairs, ReconstructionSummary).
@@ -243,18 +248,44 @@ def reconstruct_from_cache(
             global_ba_refinements=rounds, ba_tolerance=ba_tolerance, mapper=mapper,
             tracks_per_view=tracks_per_view,
         )
-        if (retry.num_registered, retry.num_points3D) > (summary.num_registered, summary.num_points3D):
-            old = output_dir / "sparse-free"
-            shutil.rmtree(old, ignore_errors=True)
-            os.replace(sparse, old)
-            os.replace(again, sparse)
-            shutil.rmtree(old)
-            summary = dataclasses.replace(retry, path=sparse / "0", collapsed_points3D=summary.num_points3D)
-        else:
-            shutil.rmtree(again)
-            summary = dataclasses.replace(summary, collapsed_points3D=summary.num_points3D)
+        summary = keep_larger(summary, retry, sparse, again, collapsed_points3D=summary.num_points3D)
         clock.lap("mapping_prior_retry")
+    if (partial_share and mapper == "incremental"
+            and partially_registered(summary.num_registered, summary.num_images, partial_share)):
+        logger.info("the mapping registered %d of %d images: mapping again with the global mapper",
+                    summary.num_registered, summary.num_images)
+        sparse, again = output_dir / "sparse", output_dir / "sparse-global"
+        retry = run_mapping(
+            database, image_dir, again, num_threads=num_threads, max_error=max_error,
+            fixed_intrinsics=camera_params is not None, release_intrinsics=summary.prior_intrinsics,
+            ba_tolerance=ba_tolerance, mapper="global", tracks_per_view=tracks_per_view,
+        )
+        summary = keep_larger(summary, retry, sparse, again, partial_registered=summary.num_registered)
+        clock.lap("mapping_global_retry")
     return merged, verified, summary
+
+
+def keep_larger(first: ReconstructionSummary, retry: ReconstructionSummary, sparse: Path, again: Path,
+                **note) -> ReconstructionSummary:
+    """Of two mappings on disk (``first`` in the folder ``sparse``, ``retry`` in ``again``), keep the one
+    with more registered images, then more 3D points (the first on a tie) in ``sparse``, remove the
+    other folder, and return its summary with the fields ``note`` set (what the retry found)."""
+    if (retry.num_registered, retry.num_points3D) > (first.num_registered, first.num_points3D):
+        old = sparse.with_name(sparse.name + "-first")
+        shutil.rmtree(old, ignore_errors=True)
+        os.replace(sparse, old)
+        os.replace(again, sparse)
+        shutil.rmtree(old)
+        return dataclasses.replace(retry, path=sparse / "0", **note)
+    shutil.rmtree(again)
+    return dataclasses.replace(first, **note)
+
+
+def partially_registered(registered: int, images: int, share: float) -> bool:
+    """Whether a mapping registered fewer than ``share`` of the ``images`` in its largest model
+    (docs/design.md "SfM defaults", "The global retry": street-808 registers 13 of 40 with the
+    incremental mapper, every other validation mapping of today's defaults all of them)."""
+    return images > 0 and registered < share * images
 
 
 def collapsed(points3D: int, keypoints: int, share: float) -> bool:
