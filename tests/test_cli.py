@@ -261,7 +261,8 @@ def test_reconstruct_shards_resume_and_database(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "matched 0 pair(s), 3 already cached" in printed
     # and the global mapper, from the same cache
-    again = ["--mapper", "global", "--tracks-per-view", "500", "--retry-partial", "0.5"]
+    again = ["--mapper", "global", "--tracks-per-view", "500", "--retry-partial", "0.5",
+             "--global-filter-error", "2"]
     assert main([*common, *again]) in (0, 1)
     assert "matched 0 pair(s), 3 already cached" in capsys.readouterr().out
 

@@ -405,6 +405,14 @@ def test_global_mapper_recovers_box_cameras(tmp_path, monkeypatch):
         points[tracks] = summary.num_points3D
     assert points[50] >= 0.95 * points[None] and len(calls) == 2
     assert global_options(tracks_per_view=50).mapper.track_required_tracks_per_view == 50
+    bounded = global_options(max_error=1.0, focal=500.0).mapper
+    assert bounded.max_normalized_reproj_error == 1.0 / 500.0 == 0.002
+    retri = bounded.retriangulation
+    assert retri.merge_max_reproj_error == retri.complete_max_reproj_error == 1.0
+    looser = global_options(max_error=1.0, focal=500.0, filter_error=4.0).mapper
+    assert looser.max_normalized_reproj_error == 0.008
+    with pytest.raises(ValueError, match="filter_error"):
+        global_options(max_error=1.0, focal=500.0, filter_error=0.0)
     fixed = global_options(fixed_intrinsics=True).mapper.bundle_adjustment
     assert not (fixed.refine_focal_length or fixed.refine_principal_point or fixed.refine_extra_params)
     with pytest.raises(ValueError, match="tracks_per_view"):
@@ -1035,7 +1043,8 @@ def test_reconstruct_defaults_of_the_sfm_rounds():
         with pytest.raises(UserError, match="--final-(max-error|passes)"):
             settle_options(ns)
     for flag, bad in (("--ba-tolerance", "-1e-6"), ("--global-ba-refinements", "0"),
-                      ("--tracks-per-view", "-1"), ("--retry-partial", "1.5")):
+                      ("--tracks-per-view", "-1"), ("--retry-partial", "1.5"),
+                      ("--global-filter-error", "-1")):
         ns = cli.build_parser().parse_args(["reconstruct", "a", "b", f"{flag}={bad}"])
         with pytest.raises(UserError, match=flag):
             settle_options(ns)

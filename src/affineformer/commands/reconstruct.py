@@ -191,6 +191,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "every track, slower); the re-triangulation afterwards restores the rest",
     )
     p.add_argument(
+        "--global-filter-error", type=float, default=0.0, metavar="PX",
+        help="with --mapper global (and its retry): the global mapper's track filter drops observations "
+        "farther than PX from their projection, measured at the cameras' prior focal length (default 0: "
+        "--max-error)",
+    )
+    p.add_argument(
         "--global-ba-growth", type=float, default=GLOBAL_BA_GROWTH, metavar="F",
         help="the mapper bundle-adjusts the whole model whenever it has grown by this factor in images or 3D "
         f"points (COLMAP's ba_global_frames_ratio / ba_global_points_ratio; default {GLOBAL_BA_GROWTH:g}); "
@@ -375,6 +381,8 @@ def settle_options(args: argparse.Namespace) -> None:
         raise UserError(f"--ba-tolerance must be at least 0, got {args.ba_tolerance:g}")
     if args.global_ba_refinements < 1:
         raise UserError(f"--global-ba-refinements must be at least 1, got {args.global_ba_refinements}")
+    if args.global_filter_error < 0:
+        raise UserError(f"--global-filter-error must be at least 0, got {args.global_filter_error:g}")
     if args.tracks_per_view < 0:
         raise UserError(f"--tracks-per-view must be at least 0, got {args.tracks_per_view}")
     if not args.global_ba_growth > 1.0:
@@ -452,6 +460,7 @@ def run(args: argparse.Namespace) -> int:
             mapper=args.mapper,
             tracks_per_view=args.tracks_per_view or None,
             partial_share=args.retry_partial or None,
+            global_filter_error=args.global_filter_error or None,
         )
     if args.export_hloc is not None:
         from ..sfm.hloc_io import write_hloc

@@ -207,7 +207,7 @@ def mapping_options(
 
 def global_options(
     fixed_intrinsics: bool = False, tracks_per_view: int | None = None, max_error: float | None = None,
-    focal: float | None = None,
+    focal: float | None = None, filter_error: float | None = None,
 ):
     """pycolmap's global-pipeline options (GLOMAP's own values), seeded. ``tracks_per_view``: the global
     positioning and its bundle adjustment use a subset of the tracks, enough for every image to see at
@@ -218,7 +218,8 @@ def global_options(
     ``fixed_intrinsics``: the bundle adjustments keep every camera's intrinsics. ``max_error``: a pixel
     bound for the re-triangulation's merging and completion of tracks and, over ``focal`` (pixels,
     the cameras' prior), for the mapper's track filter, which works in normalised image units (GLOMAP's
-    own: 15 px and 0.01); None keeps GLOMAP's."""
+    own: 15 px and 0.01); None keeps GLOMAP's. ``filter_error``: the track filter's bound in pixels
+    instead of ``max_error`` (over the prior focal length as well; None: ``max_error``)."""
     pycolmap = import_pycolmap()
     options = pycolmap.GlobalPipelineOptions()
     options.random_seed = 0
@@ -235,7 +236,10 @@ def global_options(
             raise ValueError(f"max_error and focal must be positive, got {max_error} and {focal}")
         options.mapper.retriangulation.merge_max_reproj_error = float(max_error)
         options.mapper.retriangulation.complete_max_reproj_error = float(max_error)
-        options.mapper.max_normalized_reproj_error = float(max_error) / float(focal)
+        bound = float(max_error if filter_error is None else filter_error)
+        if not bound > 0:
+            raise ValueError(f"filter_error must be positive, got {filter_error}")
+        options.mapper.max_normalized_reproj_error = bound / float(focal)
     if fixed_intrinsics:
         ba = options.mapper.bundle_adjustment
         ba.refine_focal_length = ba.refine_principal_point = ba.refine_extra_params = False
@@ -257,6 +261,7 @@ def run_mapping(
     ba_tolerance: float = 0.0,
     mapper: str = "incremental",
     tracks_per_view: int | None = None,
+    global_filter_error: float | None = None,
 ) -> ReconstructionSummary:
     """Incremental or global mapping (``mapper``, one of :data:`MAPPERS`); models are written to
     ``output_dir/0``, ``1``, ... (largest first).
@@ -271,8 +276,8 @@ def run_mapping(
     can drift far on footage of small rotation, and the model built on it does not recover.
 
     ``mapper="global"``: :func:`global_options` (``tracks_per_view``, ``fixed_intrinsics``,
-    ``max_error`` over the cameras' mean prior focal length, ``num_threads`` and the seed; the
-    incremental mapper's growth factors and initial angle do not apply).
+    ``max_error`` and ``global_filter_error`` over the cameras' mean prior focal length, ``num_threads``
+    and the seed; the incremental mapper's growth factors and initial angle do not apply).
     """
     pycolmap = import_pycolmap()
     if mapper not in MAPPERS:
@@ -286,7 +291,7 @@ def run_mapping(
         db.close()
     fixed = fixed_intrinsics or release_intrinsics
     if mapper == "global":
-        options = global_options(fixed, tracks_per_view, max_error, focal)
+        options = global_options(fixed, tracks_per_view, max_error, focal, global_filter_error)
     else:
         options = mapping_options(max_error, global_ba_growth, init_min_tri_angle, fixed,
                                   global_ba_refinements, ba_tolerance)

@@ -146,6 +146,7 @@ def reconstruct_from_cache(
     mapper: str = "incremental",
     tracks_per_view: int | None = None,
     partial_share: float | None = None,
+    global_filter_error: float | None = None,
 ) -> tuple[MergedMatches, int, ReconstructionSummary]:
     """Merge the cached pairs with at least ``min_matches`` matches of confidence ``min_confidence``
     or more, write and verify the database, map.
@@ -175,7 +176,8 @@ def reconstruct_from_cache(
     adjustments' (:func:`~affineformer.sfm.database.mapping_options`; 0: COLMAP's). ``mapper``:
     ``"incremental"`` or ``"global"`` (:func:`~affineformer.sfm.database.run_mapping`; the global one has
     no initial pair, so ``retry_init_angle`` does not apply to it); ``tracks_per_view``: the global
-    mapper's (:func:`~affineformer.sfm.database.global_options`). ``partial_share``: if the incremental
+    mapper's (:func:`~affineformer.sfm.database.global_options`), and ``global_filter_error`` its track
+    filter's bound (None: ``max_error``). ``partial_share``: if the incremental
     mapping (after its retries) registers fewer than this share of the images, map once more with the
     global mapper (which needs no initial pair) and keep the model with more registered images, then
     more 3D points (:func:`partially_registered`; None: no retry; timing ``mapping_global_retry``; the
@@ -224,7 +226,7 @@ def reconstruct_from_cache(
         database, image_dir, output_dir / "sparse", num_threads=num_threads, max_error=max_error,
         global_ba_growth=growth, fixed_intrinsics=camera_params is not None,
         release_intrinsics=prior_intrinsics, global_ba_refinements=rounds, ba_tolerance=ba_tolerance,
-        mapper=mapper, tracks_per_view=tracks_per_view,
+        mapper=mapper, tracks_per_view=tracks_per_view, global_filter_error=global_filter_error,
     )
     clock.lap("mapping")
     if summary.num_registered == 0 and retry_init_angle is not None and mapper == "incremental":
@@ -246,7 +248,7 @@ def reconstruct_from_cache(
             database, image_dir, again, num_threads=num_threads, max_error=max_error,
             global_ba_growth=growth, init_min_tri_angle=summary.init_min_tri_angle, release_intrinsics=True,
             global_ba_refinements=rounds, ba_tolerance=ba_tolerance, mapper=mapper,
-            tracks_per_view=tracks_per_view,
+            tracks_per_view=tracks_per_view, global_filter_error=global_filter_error,
         )
         summary = keep_larger(summary, retry, sparse, again, collapsed_points3D=summary.num_points3D)
         clock.lap("mapping_prior_retry")
@@ -259,6 +261,7 @@ def reconstruct_from_cache(
             database, image_dir, again, num_threads=num_threads, max_error=max_error,
             fixed_intrinsics=camera_params is not None, release_intrinsics=summary.prior_intrinsics,
             ba_tolerance=ba_tolerance, mapper="global", tracks_per_view=tracks_per_view,
+            global_filter_error=global_filter_error,
         )
         summary = keep_larger(summary, retry, sparse, again, partial_registered=summary.num_registered)
         clock.lap("mapping_global_retry")
