@@ -475,11 +475,14 @@ def run(args: argparse.Namespace) -> int:
     )
     if summary.num_registered == 0:
         write_timings(output, timings)
-        angle = args.retry_init_angle
-        retried = f" (also from a {angle:g} degree initial angle)" if angle else ""
+        angle = args.retry_init_angle if args.mapper == "incremental" else 0  # the global one has no retry
+        also = [f"from a {angle:g} degree initial angle"] if angle else []
         if summary.partial_registered is not None:
-            retried += " (also with the global mapper)"
-        print(f"reconstruction failed: COLMAP could not register any image pair{retried}", file=sys.stderr)
+            also.append("with the global mapper")
+        which = "" if args.mapper == "incremental" else " with the global mapper"
+        retried = f" (also {' and '.join(also)})" if also else ""
+        print(f"reconstruction failed: COLMAP could not register any image pair{which}{retried}",
+              file=sys.stderr)
         return 1
     if "mapping_retry" in timings:
         print(
