@@ -263,7 +263,8 @@ def reconstruct_from_cache(
             ba_tolerance=ba_tolerance, mapper="global", tracks_per_view=tracks_per_view,
             global_filter_error=global_filter_error,
         )
-        summary = keep_larger(summary, retry, sparse, again, partial_registered=summary.num_registered)
+        summary = keep_larger(summary, retry, sparse, again, partial_registered=summary.num_registered,
+                              collapsed_points3D=summary.collapsed_points3D)  # what the retries before found
         clock.lap("mapping_global_retry")
     return merged, verified, summary
 
