@@ -656,22 +656,30 @@ def test_known_camera_params_stay_fixed_through_mapping_and_adjustment(tmp_path)
     assert errors["short"] > errors["true"]  # (the box barely constrains the focal length: 0.149 vs 0.135)
 
 
+def _map_each_value(tmp_path, images, names, gt, option, values, **kwargs):
+    """``reconstruct_from_cache`` of the box views' exact matches (all pairs, one camera, 1 px) once per
+    value of ``option``, each into ``out-<value>``: the summaries and stage timings by value (every
+    run verifies all six pairs)."""
+    pairs = make_pairs(names, "exhaustive")
+    summaries, timings = {}, {}
+    for value in values:
+        out = tmp_path / f"out-{value}"
+        match_pairs(pairs, gt, out / "matches", "gt", progress=False)
+        timings[value] = {}
+        _, verified, summaries[value] = reconstruct_from_cache(
+            pairs, images, out, "gt", camera_mode="single", max_error=1.0, timings=timings[value],
+            **{option: value}, **kwargs,
+        )
+        assert verified == 6
+    return summaries, timings
+
+
 def test_low_parallax_maps_only_with_the_retry_from_a_lower_initial_angle(tmp_path):
     """Four box views 1 degree apart on their orbit (3 in all): no pair reaches the 4 degrees of
     COLMAP's last initialisation, so the mapping registers nothing; the retry from 4 degrees (relaxed
     to 2 and 1 by the mapper) registers all four with the right cameras and focal length."""
     images, names, cams, gt = box_with_matches(tmp_path, azimuths=(40.0, 43.0))
-    pairs = make_pairs(names, "exhaustive")
-    summaries, timings = {}, {}
-    for retry in (None, 4.0):
-        out = tmp_path / f"out-{retry}"
-        match_pairs(pairs, gt, out / "matches", "gt", progress=False)
-        timings[retry] = {}
-        _, verified, summaries[retry] = reconstruct_from_cache(
-            pairs, images, out, "gt", camera_mode="single", max_error=1.0, retry_init_angle=retry,
-            timings=timings[retry],
-        )
-        assert verified == 6
+    summaries, timings = _map_each_value(tmp_path, images, names, gt, "retry_init_angle", (None, 4.0))
     assert summaries[None].num_registered == 0 and "mapping_retry" not in timings[None]
     retried = summaries[4.0]
     assert retried.num_registered == 4 and retried.init_min_tri_angle == 4.0
@@ -694,16 +702,8 @@ def test_global_retry_maps_a_failed_incremental_mapping_again(tmp_path):
     assert partially_registered(0, 4, 0.9) and not partially_registered(0, 0, 0.9)
     assert not partially_registered(36, 40, 0.9) and partially_registered(35, 40, 0.9)
     images, names, cams, gt = box_with_matches(tmp_path, azimuths=(40.0, 43.0))
-    pairs = make_pairs(names, "exhaustive")
-    summaries, timings = {}, {}
-    for share in (None, 0.9):
-        out = tmp_path / f"out-{share}"
-        match_pairs(pairs, gt, out / "matches", "gt", progress=False)
-        timings[share] = {}
-        _, _, summaries[share] = reconstruct_from_cache(
-            pairs, images, out, "gt", camera_mode="single", max_error=1.0, retry_init_angle=None,
-            partial_share=share, timings=timings[share], num_threads=1,
-        )
+    summaries, timings = _map_each_value(tmp_path, images, names, gt, "partial_share", (None, 0.9),
+                                         retry_init_angle=None, num_threads=1)
     assert summaries[None].num_registered == 0 and "mapping_global_retry" not in timings[None]
     retried = summaries[0.9]
     assert "mapping_global_retry" in timings[0.9] and retried.partial_registered == 0

@@ -286,7 +286,9 @@ def run_mapping(
     db = pycolmap.Database.open(str(database_path))
     try:
         num_images = int(db.num_images())
-        focal = float(np.mean([c.mean_focal_length() for c in db.read_all_cameras()] or [1.0]))
+        # the global mapper's pixel bounds go through the prior focal length; the incremental one needs none
+        focal = (float(np.mean([c.mean_focal_length() for c in db.read_all_cameras()] or [1.0]))
+                 if mapper == "global" else None)
     finally:
         db.close()
     fixed = fixed_intrinsics or release_intrinsics

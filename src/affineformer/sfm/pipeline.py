@@ -222,47 +222,39 @@ def reconstruct_from_cache(
     clock.lap("verification")
     growth = COLMAP_GLOBAL_BA_GROWTH if global_ba_growth is None else global_ba_growth
     rounds = COLMAP_GLOBAL_BA_REFINEMENTS if global_ba_refinements is None else global_ba_refinements
-    summary = run_mapping(
-        database, image_dir, output_dir / "sparse", num_threads=num_threads, max_error=max_error,
-        global_ba_growth=growth, fixed_intrinsics=camera_params is not None,
-        release_intrinsics=prior_intrinsics, global_ba_refinements=rounds, ba_tolerance=ba_tolerance,
-        mapper=mapper, tracks_per_view=tracks_per_view, global_filter_error=global_filter_error,
-    )
+    sparse = output_dir / "sparse"
+
+    def map_into(folder: Path, **options) -> ReconstructionSummary:
+        """``run_mapping`` of this database into ``folder``, with the options every mapping here shares."""
+        return run_mapping(
+            database, image_dir, folder, num_threads=num_threads, max_error=max_error,
+            global_ba_growth=growth, fixed_intrinsics=camera_params is not None, global_ba_refinements=rounds,
+            ba_tolerance=ba_tolerance, tracks_per_view=tracks_per_view,
+            global_filter_error=global_filter_error, **options,
+        )
+
+    summary = map_into(sparse, release_intrinsics=prior_intrinsics, mapper=mapper)
     clock.lap("mapping")
     if summary.num_registered == 0 and retry_init_angle is not None and mapper == "incremental":
         logger.info("the mapping registered nothing: again from a %g degree initial bound", retry_init_angle)
-        summary = run_mapping(
-            database, image_dir, output_dir / "sparse", num_threads=num_threads, max_error=max_error,
-            global_ba_growth=growth, init_min_tri_angle=retry_init_angle,
-            fixed_intrinsics=camera_params is not None, release_intrinsics=prior_intrinsics,
-            global_ba_refinements=rounds, ba_tolerance=ba_tolerance,
-        )
+        summary = map_into(sparse, init_min_tri_angle=retry_init_angle, release_intrinsics=prior_intrinsics)
         clock.lap("mapping_retry")
     n_keypoints = sum(len(kp) for kp in merged.keypoints.values())
     if (collapse_share and camera_params is None and not prior_intrinsics and summary.num_registered > 0
             and collapsed(summary.num_points3D, n_keypoints, collapse_share)):
         logger.info("the model has %d 3D points for %d keypoints: mapping again on the prior intrinsics",
                     summary.num_points3D, n_keypoints)
-        sparse, again = output_dir / "sparse", output_dir / "sparse-prior"
-        retry = run_mapping(
-            database, image_dir, again, num_threads=num_threads, max_error=max_error,
-            global_ba_growth=growth, init_min_tri_angle=summary.init_min_tri_angle, release_intrinsics=True,
-            global_ba_refinements=rounds, ba_tolerance=ba_tolerance, mapper=mapper,
-            tracks_per_view=tracks_per_view, global_filter_error=global_filter_error,
-        )
+        again = output_dir / "sparse-prior"
+        retry = map_into(again, init_min_tri_angle=summary.init_min_tri_angle, release_intrinsics=True,
+                         mapper=mapper)
         summary = keep_larger(summary, retry, sparse, again, collapsed_points3D=summary.num_points3D)
         clock.lap("mapping_prior_retry")
     if (partial_share and mapper == "incremental"
             and partially_registered(summary.num_registered, summary.num_images, partial_share)):
         logger.info("the mapping registered %d of %d images: mapping again with the global mapper",
                     summary.num_registered, summary.num_images)
-        sparse, again = output_dir / "sparse", output_dir / "sparse-global"
-        retry = run_mapping(
-            database, image_dir, again, num_threads=num_threads, max_error=max_error,
-            fixed_intrinsics=camera_params is not None, release_intrinsics=summary.prior_intrinsics,
-            ba_tolerance=ba_tolerance, mapper="global", tracks_per_view=tracks_per_view,
-            global_filter_error=global_filter_error,
-        )
+        again = output_dir / "sparse-global"
+        retry = map_into(again, release_intrinsics=summary.prior_intrinsics, mapper="global")
         summary = keep_larger(summary, retry, sparse, again, partial_registered=summary.num_registered,
                               collapsed_points3D=summary.collapsed_points3D)  # what the retries before found
         clock.lap("mapping_global_retry")
