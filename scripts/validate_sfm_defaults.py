@@ -104,6 +104,11 @@ ROUNDS: dict[int, dict[str, tuple[list[str], str]]] = {
         "ba-tolerance-1e-6-global-ba-refinements-1": (
             ["--ba-tolerance", "1e-6", "--global-ba-refinements", "1"], "speed"),
     },
+    20: {  # the mapping on a third of the tracks; both set --map-share: at most one is adopted (the higher
+        # AUC@5; ties: the first)
+        "map-share-0.33": (["--map-share", "0.33"], "speed"),
+        "map-share-0.33-refine-passes-2": (["--map-share", "0.33", "--refine-passes", "2"], "speed"),
+    },
 }
 
 

@@ -255,7 +255,8 @@ def test_reconstruct_shards_resume_and_database(tmp_path, capsys):
     after = ["--global-ba-growth", "1.5", "--no-extend-tracks", "--quantum", "2", "--max-error", "2",
              "--refine-passes", "2", "--retry-init-angle", "2", "--final-max-error", "1.5",
              "--final-passes", "2", "--map-prior-intrinsics", "--retry-collapsed", "0.5",
-             "--final-robust", "cauchy:0.5", "--ba-tolerance", "0", "--global-ba-refinements", "5"]
+             "--final-robust", "cauchy:0.5", "--ba-tolerance", "0", "--global-ba-refinements", "5",
+             "--map-share", "0.5"]
     capsys.readouterr()
     assert main([*common, *after]) in (0, 1)
     printed = capsys.readouterr().out

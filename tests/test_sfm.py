@@ -377,6 +377,68 @@ def test_mapping_recovers_box_cameras(tmp_path):
         mapping_options(ba_tolerance=-1.0)
 
 
+def test_track_roots_are_the_connected_components_of_the_matches():
+    """Keypoints laid end to end (image 1: 0-2, image 2: 3-5, image 3: 6-7): the matches 1.0-2.1,
+    2.1-3.0 and 1.2-2.2 make the tracks {0, 4, 6} and {2, 5}; unmatched keypoints are their own."""
+    from affineformer.sfm.database import track_roots
+
+    pairs = [(1, 2, np.array([[0, 1], [2, 2]])), (2, 3, np.array([[1, 0]]))]
+    roots = track_roots(pairs, {1: 0, 2: 3, 3: 6}, 8)
+    assert roots.tolist() == [0, 1, 2, 3, 0, 2, 0, 7]
+
+
+def test_map_share_maps_whole_tracks_of_a_subset_then_triangulates_every_track(tmp_path, monkeypatch):
+    """``map_share``: the subset database keeps every match of a kept track and none of a dropped one
+    (its share of the tracks near the asked one), the mapper runs on it, and the point triangulator
+    (the real ``pycolmap.triangulate_points``, through a recording wrapper) brings back the full
+    database's points into the box's true cameras."""
+    from affineformer.sfm.database import subset_tracks_database, track_roots
+
+    images, names, cams, gt = box_with_matches(tmp_path)
+    out = tmp_path / "out"
+    pairs = make_pairs(names, "exhaustive")
+    match_pairs(pairs, gt, out / "matches", "gt", progress=False)
+    _, _, full = reconstruct_from_cache(pairs, images, out, "gt", camera_mode="single")
+    pycolmap = import_pycolmap()
+    kept, total = subset_tracks_database(out / "database.db", tmp_path / "subset.db", 0.4)
+    assert 0.25 * total < kept < 0.55 * total
+
+    def geometry_pairs(path):
+        db = pycolmap.Database.open(str(path))
+        try:
+            ids = sorted(int(im.image_id) for im in db.read_all_images())
+            offsets, n = {}, 0
+            for iid in ids:
+                offsets[iid], n = n, n + int(db.num_keypoints_for_image(iid))
+            pair_ids, geometries = db.read_two_view_geometries()
+            rows = [(*(int(i) for i in pycolmap.pair_id_to_image_pair(pid)), np.asarray(g.inlier_matches))
+                    for pid, g in zip(pair_ids, geometries, strict=True)]
+        finally:
+            db.close()
+        return rows, offsets, n
+
+    rows, offsets, n = geometry_pairs(out / "database.db")
+    sub, sub_offsets, sub_n = geometry_pairs(tmp_path / "subset.db")
+    assert (sub_offsets, sub_n) == (offsets, n)  # the same images and keypoints
+    roots = track_roots(rows, offsets, n)
+    kept_roots = {int(roots[m[k, 0] + offsets[a]]) for a, _, m in sub for k in range(len(m))}
+    for a, b, m in rows:  # a match stays exactly when its track was kept
+        stays = {tuple(x) for x in next(ms for aa, bb, ms in sub if (aa, bb) == (a, b)).tolist()}
+        for x in m.tolist():
+            assert (tuple(x) in stays) == (int(roots[x[0] + offsets[a]]) in kept_roots)
+    calls = []
+    real = pycolmap.triangulate_points
+    monkeypatch.setattr(pycolmap, "triangulate_points", lambda *a, **k: calls.append(a) or real(*a, **k))
+    summary = run_mapping(out / "database.db", images, tmp_path / "shared", map_share=0.4)
+    assert len(calls) == 1 and summary.num_registered == 4
+    assert summary.num_points3D >= 0.95 * full.num_points3D and summary.mean_reprojection_error < 1.0
+    rec = pycolmap.Reconstruction(str(summary.path))
+    est = np.array([rec.find_image_with_name(n).projection_center() for n in names])
+    assert _umeyama_residual(est, np.array([-R.T @ t for R, t in cams])) < 0.02
+    with pytest.raises(ValueError, match="share"):
+        subset_tracks_database(out / "database.db", tmp_path / "none.db", 0.0)
+
+
 def test_global_mapper_recovers_box_cameras(tmp_path, monkeypatch):
     """The global mapper (GLOMAP in pycolmap) on the box scene's exact correspondences: all four views,
     the true camera centres up to a similarity, sub-pixel error; positioned on a subset of 50 tracks per
@@ -1044,7 +1106,7 @@ def test_reconstruct_defaults_of_the_sfm_rounds():
             settle_options(ns)
     for flag, bad in (("--ba-tolerance", "-1e-6"), ("--global-ba-refinements", "0"),
                       ("--tracks-per-view", "-1"), ("--retry-partial", "1.5"),
-                      ("--global-filter-error", "-1")):
+                      ("--global-filter-error", "-1"), ("--map-share", "0"), ("--map-share", "1.5")):
         ns = cli.build_parser().parse_args(["reconstruct", "a", "b", f"{flag}={bad}"])
         with pytest.raises(UserError, match=flag):
             settle_options(ns)

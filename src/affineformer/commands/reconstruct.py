@@ -84,6 +84,9 @@ TRACKS_PER_VIEW = 1000
 #: with the incremental mapper, AUC@5 9.1, and all 40 with the global one, 70.4; every other mapping of
 #: today's defaults on the validation and benchmark sequences registers all its images).
 PARTIAL_SHARE = 0.9
+#: the share of the tracks the incremental mapper maps on before every track is triangulated into its
+#: poses (``--map-share``, ``sfm.database.run_mapping``'s ``map_share``); 1: every track.
+MAP_SHARE = 1.0
 #: map with the cameras' prior intrinsics fixed, then free them (docs/design.md "SfM defaults", round 14).
 MAP_PRIOR_INTRINSICS = False
 #: a mapped model with fewer 3D points than this share of the merged keypoints has probably collapsed:
@@ -189,6 +192,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="with --mapper global: position cameras and points on a subset of the tracks, enough for every "
         f"image to see N of them (GLOMAP's track_required_tracks_per_view; default {TRACKS_PER_VIEW}; 0: "
         "every track, slower); the re-triangulation afterwards restores the rest",
+    )
+    p.add_argument(
+        "--map-share", type=float, default=MAP_SHARE, metavar="SHARE",
+        help="the incremental mapper registers the images on a random SHARE of the tracks, then every track "
+        f"is triangulated into its poses and the model bundle-adjusted (faster mapping; default {MAP_SHARE:g}: "
+        "every track)",
     )
     p.add_argument(
         "--global-filter-error", type=float, default=0.0, metavar="PX",
@@ -383,6 +392,8 @@ def settle_options(args: argparse.Namespace) -> None:
         raise UserError(f"--global-ba-refinements must be at least 1, got {args.global_ba_refinements}")
     if args.global_filter_error < 0:
         raise UserError(f"--global-filter-error must be at least 0, got {args.global_filter_error:g}")
+    if not 0.0 < args.map_share <= 1.0:
+        raise UserError(f"--map-share must be a share in (0, 1], got {args.map_share:g}")
     if args.tracks_per_view < 0:
         raise UserError(f"--tracks-per-view must be at least 0, got {args.tracks_per_view}")
     if not args.global_ba_growth > 1.0:
@@ -461,6 +472,7 @@ def run(args: argparse.Namespace) -> int:
             tracks_per_view=args.tracks_per_view or None,
             partial_share=args.retry_partial or None,
             global_filter_error=args.global_filter_error or None,
+            map_share=args.map_share,
         )
     if args.export_hloc is not None:
         from ..sfm.hloc_io import write_hloc

@@ -246,6 +246,61 @@ def global_options(
     return options
 
 
+def track_roots(pairs: list[tuple[int, int, np.ndarray]], offsets: dict[int, int], total: int) -> np.ndarray:
+    """The track of every keypoint: ``(total,)`` the smallest global keypoint index of its connected
+    component in the match graph. ``pairs``: ``(image_id0, image_id1, matches (M, 2) keypoint indexes)``;
+    ``offsets``: image id -> global index of its first keypoint (the images' keypoints laid end to end)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    rows = [m[:, 0].astype(np.int64) + offsets[a] for a, _, m in pairs]
+    cols = [m[:, 1].astype(np.int64) + offsets[b] for _, b, m in pairs]
+    r = np.concatenate(rows) if rows else np.zeros(0, np.int64)
+    c = np.concatenate(cols) if cols else np.zeros(0, np.int64)
+    graph = coo_matrix((np.ones(len(r), np.int8), (r, c)), shape=(total, total))
+    _, label = connected_components(graph, directed=False)
+    first = np.full(label.max() + 1 if total else 0, total, np.int64)
+    np.minimum.at(first, label, np.arange(total))
+    return first[label]
+
+
+def subset_tracks_database(database_path: str | Path, output_path: str | Path, share: float,
+                           seed: int = 0) -> tuple[int, int]:
+    """A copy of a verified database whose two-view geometries keep only the inlier matches of a random
+    ``share`` of the tracks (connected components of the inlier matches, :func:`track_roots`), drawn
+    with ``seed``: every match of a kept track stays, so the mapper sees whole tracks, fewer of them.
+    Cameras, images and keypoints are the original's, so a model mapped on the copy fits the original
+    database (:func:`run_mapping`'s ``map_share``). Returns ``(inlier matches kept, inlier matches)``."""
+    pycolmap = import_pycolmap()
+    if not 0.0 < share <= 1.0:
+        raise ValueError(f"share must lie in (0, 1], got {share}")
+    output_path = Path(output_path)
+    shutil.copyfile(database_path, output_path)
+    db = pycolmap.Database.open(str(output_path))
+    try:
+        pair_ids, geometries = db.read_two_view_geometries()
+        ids = sorted(int(im.image_id) for im in db.read_all_images())
+        offsets, total = {}, 0
+        for iid in ids:
+            offsets[iid], total = total, total + int(db.num_keypoints_for_image(iid))
+        pairs = []
+        for pid, geometry in zip(pair_ids, geometries, strict=True):
+            a, b = (int(i) for i in pycolmap.pair_id_to_image_pair(pid))
+            pairs.append((a, b, np.asarray(geometry.inlier_matches).reshape(-1, 2)))
+        roots = track_roots(pairs, offsets, total)
+        chosen = np.random.default_rng(seed).random(total) < share  # drawn per track root
+        kept = 0
+        for (a, b, m), geometry in zip(pairs, geometries, strict=True):
+            keep = chosen[roots[m[:, 0].astype(np.int64) + offsets[a]]]
+            geometry.inlier_matches = np.ascontiguousarray(m[keep], dtype=np.uint32)
+            db.delete_two_view_geometry(a, b)
+            db.write_two_view_geometry(a, b, geometry)
+            kept += int(keep.sum())
+    finally:
+        db.close()
+    return kept, sum(len(m) for _, _, m in pairs)
+
+
 def run_mapping(
     database_path: str | Path,
     image_dir: str | Path,
@@ -262,6 +317,7 @@ def run_mapping(
     mapper: str = "incremental",
     tracks_per_view: int | None = None,
     global_filter_error: float | None = None,
+    map_share: float | None = None,
 ) -> ReconstructionSummary:
     """Incremental or global mapping (``mapper``, one of :data:`MAPPERS`); models are written to
     ``output_dir/0``, ``1``, ... (largest first).
@@ -278,6 +334,13 @@ def run_mapping(
     ``mapper="global"``: :func:`global_options` (``tracks_per_view``, ``fixed_intrinsics``,
     ``max_error`` and ``global_filter_error`` over the cameras' mean prior focal length, ``num_threads``
     and the seed; the incremental mapper's growth factors and initial angle do not apply).
+
+    ``map_share`` (incremental mapper; None or 1: off): map on a copy of the database that keeps a
+    random share of the tracks (:func:`subset_tracks_database`), then triangulate every track of the
+    full database into each model's poses and bundle-adjust it (``pycolmap.triangulate_points``, COLMAP's
+    point triangulator, with the same options), as GLOMAP's ``tracks_per_view`` does for the global
+    mapper: the mapper's bundle adjustments cost what their observations cost, and a semi-dense
+    database holds several times the tracks that registering its images needs.
     """
     pycolmap = import_pycolmap()
     if mapper not in MAPPERS:
@@ -303,9 +366,19 @@ def run_mapping(
     output_dir.parent.mkdir(parents=True, exist_ok=True)
     work = unique_temp_path(output_dir)
     work.mkdir()
+    subset = map_share is not None and map_share < 1.0 and mapper == "incremental"
     try:
         run = pycolmap.global_mapping if mapper == "global" else pycolmap.incremental_mapping
-        models = run(str(database_path), str(image_dir), str(work), options)
+        mapped_on = database_path
+        if subset:
+            mapped_on = work / "subset.db"
+            subset_tracks_database(database_path, mapped_on, float(map_share))
+        models = run(str(mapped_on), str(image_dir), str(work), options)
+        if subset:  # every track of the full database, into the poses mapped on the subset
+            (work / "triangulated").mkdir()
+            models = {k: pycolmap.triangulate_points(rec, str(database_path), str(image_dir),
+                                                     str(work / "triangulated"), True, options, not fixed)
+                      for k, rec in models.items()}
         ranked = sorted(models.values(), key=lambda r: (r.num_reg_images(), r.num_points3D()), reverse=True)
         if release_intrinsics and not fixed_intrinsics:
             from .refine import adjustment_options, bundle_adjust

@@ -147,6 +147,7 @@ def reconstruct_from_cache(
     tracks_per_view: int | None = None,
     partial_share: float | None = None,
     global_filter_error: float | None = None,
+    map_share: float | None = None,
 ) -> tuple[MergedMatches, int, ReconstructionSummary]:
     """Merge the cached pairs with at least ``min_matches`` matches of confidence ``min_confidence``
     or more, write and verify the database, map.
@@ -181,7 +182,9 @@ def reconstruct_from_cache(
     mapping (after its retries) registers fewer than this share of the images, map once more with the
     global mapper (which needs no initial pair) and keep the model with more registered images, then
     more 3D points (:func:`partially_registered`; None: no retry; timing ``mapping_global_retry``; the
-    summary's ``partial_registered`` says it ran).
+    summary's ``partial_registered`` says it ran). ``map_share``: every incremental mapping here maps a
+    random share of the tracks and then triangulates all of them into its poses
+    (:func:`~affineformer.sfm.database.run_mapping`; None: every track).
 
     Returns:
         (MergedMatches, number of verified pairs, ReconstructionSummary).
@@ -230,7 +233,7 @@ def reconstruct_from_cache(
             database, image_dir, folder, num_threads=num_threads, max_error=max_error,
             global_ba_growth=growth, fixed_intrinsics=camera_params is not None, global_ba_refinements=rounds,
             ba_tolerance=ba_tolerance, tracks_per_view=tracks_per_view,
-            global_filter_error=global_filter_error, **options,
+            global_filter_error=global_filter_error, map_share=map_share, **options,
         )
 
     summary = map_into(sparse, release_intrinsics=prior_intrinsics, mapper=mapper)
