@@ -85,7 +85,9 @@ TRACKS_PER_VIEW = 1000
 #: today's defaults on the validation and benchmark sequences registers all its images).
 PARTIAL_SHARE = 0.9
 #: the share of the tracks the incremental mapper maps on before every track is triangulated into its
-#: poses (``--map-share``, ``sfm.database.run_mapping``'s ``map_share``); 1: every track.
+#: poses (``--map-share``, ``sfm.database.run_mapping``'s ``map_share``); 1: every track. Round 20
+#: (docs/design.md "SfM defaults") failed 0.33: the mapping 60 % faster, the looser triangulated model's
+#: refinement slower by as much, pooled AUC@5 97.2 -> 96.5.
 MAP_SHARE = 1.0
 #: map with the cameras' prior intrinsics fixed, then free them (docs/design.md "SfM defaults", round 14).
 MAP_PRIOR_INTRINSICS = False
