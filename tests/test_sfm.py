@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import cv2  # noqa: F401  (imported before pycolmap, see affineformer.sfm.database.import_pycolmap)
 import numpy as np
 import pytest
@@ -426,11 +428,20 @@ def test_map_share_maps_whole_tracks_of_a_subset_then_triangulates_every_track(t
         stays = {tuple(x) for x in next(ms for aa, bb, ms in sub if (aa, bb) == (a, b)).tolist()}
         for x in m.tolist():
             assert (tuple(x) in stays) == (int(roots[x[0] + offsets[a]]) in kept_roots)
-    calls = []
+    calls, mapped = [], []
     real = pycolmap.triangulate_points
     monkeypatch.setattr(pycolmap, "triangulate_points", lambda *a, **k: calls.append(a) or real(*a, **k))
+    real_mapping = pycolmap.incremental_mapping
+
+    def mapping(database, *a, **k):  # which database the mapper read, and how many points it made
+        models = real_mapping(database, *a, **k)
+        mapped.append((Path(database).name, max(r.num_points3D() for r in models.values())))
+        return models
+
+    monkeypatch.setattr(pycolmap, "incremental_mapping", mapping)
     summary = run_mapping(out / "database.db", images, tmp_path / "shared", map_share=0.4)
     assert len(calls) == 1 and summary.num_registered == 4
+    assert len(mapped) == 1 and mapped[0][0] == "subset.db" and mapped[0][1] < 0.6 * full.num_points3D
     assert summary.num_points3D >= 0.95 * full.num_points3D and summary.mean_reprojection_error < 1.0
     rec = pycolmap.Reconstruction(str(summary.path))
     est = np.array([rec.find_image_with_name(n).projection_center() for n in names])
