@@ -198,8 +198,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--map-share", type=float, default=MAP_SHARE, metavar="SHARE",
         help="the incremental mapper registers the images on a random SHARE of the tracks, then every track "
-        f"is triangulated into its poses and the model bundle-adjusted (faster mapping; default {MAP_SHARE:g}: "
-        "every track)",
+        "is triangulated into its poses and the model bundle-adjusted (faster mapping; default "
+        f"{MAP_SHARE:g}: every track)",
     )
     p.add_argument(
         "--global-filter-error", type=float, default=0.0, metavar="PX",
