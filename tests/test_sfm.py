@@ -394,7 +394,7 @@ def test_map_share_maps_whole_tracks_of_a_subset_then_triangulates_every_track(t
     (its share of the tracks near the asked one), the mapper runs on it, and the point triangulator
     (the real ``pycolmap.triangulate_points``, through a recording wrapper) brings back the full
     database's points into the box's true cameras."""
-    from affineformer.sfm.database import subset_tracks_database, track_roots
+    from affineformer.sfm.database import subset_tracks_database, track_roots, verified_pairs
 
     images, names, cams, gt = box_with_matches(tmp_path)
     out = tmp_path / "out"
@@ -408,13 +408,7 @@ def test_map_share_maps_whole_tracks_of_a_subset_then_triangulates_every_track(t
     def geometry_pairs(path):
         db = pycolmap.Database.open(str(path))
         try:
-            ids = sorted(int(im.image_id) for im in db.read_all_images())
-            offsets, n = {}, 0
-            for iid in ids:
-                offsets[iid], n = n, n + int(db.num_keypoints_for_image(iid))
-            pair_ids, geometries = db.read_two_view_geometries()
-            rows = [(*(int(i) for i in pycolmap.pair_id_to_image_pair(pid)), np.asarray(g.inlier_matches))
-                    for pid, g in zip(pair_ids, geometries, strict=True)]
+            rows, _, offsets, n = verified_pairs(db)
         finally:
             db.close()
         return rows, offsets, n

@@ -264,6 +264,23 @@ def track_roots(pairs: list[tuple[int, int, np.ndarray]], offsets: dict[int, int
     return first[label]
 
 
+def verified_pairs(db) -> tuple[list[tuple[int, int, np.ndarray]], list, dict[int, int], int]:
+    """The verified pairs of an open pycolmap ``Database``: ``(pairs, geometries, offsets, total)`` with
+    ``pairs`` ``(image_id0, image_id1, inlier matches (M, 2))``, their two-view geometries, and the
+    images' keypoints laid end to end in image-id order (``offsets``: image id -> global index of its
+    first keypoint; ``total``: all keypoints), as :func:`track_roots` takes them."""
+    pycolmap = import_pycolmap()
+    pair_ids, geometries = db.read_two_view_geometries()
+    offsets, total = {}, 0
+    for iid in sorted(int(im.image_id) for im in db.read_all_images()):
+        offsets[iid], total = total, total + int(db.num_keypoints_for_image(iid))
+    pairs = []
+    for pid, geometry in zip(pair_ids, geometries, strict=True):
+        a, b = (int(i) for i in pycolmap.pair_id_to_image_pair(pid))
+        pairs.append((a, b, np.asarray(geometry.inlier_matches).reshape(-1, 2)))
+    return pairs, list(geometries), offsets, total
+
+
 def subset_tracks_database(database_path: str | Path, output_path: str | Path, share: float,
                            seed: int = 0) -> tuple[int, int]:
     """A copy of a verified database whose two-view geometries keep only the inlier matches of a random
@@ -278,15 +295,7 @@ def subset_tracks_database(database_path: str | Path, output_path: str | Path, s
     shutil.copyfile(database_path, output_path)
     db = pycolmap.Database.open(str(output_path))
     try:
-        pair_ids, geometries = db.read_two_view_geometries()
-        ids = sorted(int(im.image_id) for im in db.read_all_images())
-        offsets, total = {}, 0
-        for iid in ids:
-            offsets[iid], total = total, total + int(db.num_keypoints_for_image(iid))
-        pairs = []
-        for pid, geometry in zip(pair_ids, geometries, strict=True):
-            a, b = (int(i) for i in pycolmap.pair_id_to_image_pair(pid))
-            pairs.append((a, b, np.asarray(geometry.inlier_matches).reshape(-1, 2)))
+        pairs, geometries, offsets, total = verified_pairs(db)
         roots = track_roots(pairs, offsets, total)
         chosen = np.random.default_rng(seed).random(total) < share  # drawn per track root
         kept = 0
