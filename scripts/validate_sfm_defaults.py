@@ -109,6 +109,12 @@ ROUNDS: dict[int, dict[str, tuple[list[str], str]]] = {
         "map-share-0.33": (["--map-share", "0.33"], "speed"),
         "map-share-0.33-refine-passes-2": (["--map-share", "0.33", "--refine-passes", "2"], "speed"),
     },
+    21: {  # the bundle adjustments after the mapping with a free gauge and the dogleg; both set them: at
+        # most one is adopted (the higher AUC@5; ties: the first)
+        "ba-free-dogleg": (["--ba-gauge", "free", "--ba-strategy", "dogleg"], "speed"),
+        "ba-free-dogleg-refine-passes-2": (
+            ["--ba-gauge", "free", "--ba-strategy", "dogleg", "--refine-passes", "2"], "speed"),
+    },
 }
 
 

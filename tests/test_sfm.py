@@ -664,6 +664,56 @@ def test_adjustment_tolerance_stops_early_at_the_same_optimum(tmp_path):
         adjustment_options(tolerance=-1.0)
 
 
+def test_free_gauge_and_dogleg_adjust_to_the_same_optimum_as_colmaps_two_camera_gauge(tmp_path):
+    """``bundle_adjust(gauge=)`` and ``adjustment_options(strategy=)`` (``reconstruct --ba-gauge``,
+    ``--ba-strategy``). With "two-cameras" it is pycolmap's own ``bundle_adjustment`` (the same model
+    to 1e-9) and the first camera stays where it was; from the box model with the shared focal length
+    20 % short and every point pushed off, the free gauge (the first camera moves: nothing is held)
+    and the dogleg with it find the same box as COLMAP's gauge: the true focal length within 1 px and
+    the camera centres up to a similarity, and the free dogleg's summary counts its iterations. Unknown
+    values are refused."""
+    from affineformer.sfm.refine import adjustment_options, bundle_adjust
+
+    pycolmap = import_pycolmap()
+    names, true, summary = _mapped_box(tmp_path)
+
+    def displaced():
+        rec, rng = pycolmap.Reconstruction(str(summary.path)), np.random.default_rng(1)
+        for point in rec.points3D.values():
+            point.xyz = point.xyz + rng.normal(0.0, 0.02, 3)
+        camera = next(iter(rec.cameras.values()))
+        camera.params = camera.params * np.array([0.8, 1.0, 1.0, 1.0])
+        return rec
+
+    def first_pose(rec):
+        return np.asarray(rec.find_image_with_name(names[0]).cam_from_world().matrix())
+
+    ours, theirs = displaced(), displaced()
+    start = first_pose(ours)
+    bundle_adjust(ours, adjustment_options(tolerance=1e-6))
+    pycolmap.bundle_adjustment(theirs, adjustment_options(tolerance=1e-6))
+    assert np.abs(first_pose(ours) - first_pose(theirs)).max() < 1e-9
+    assert abs(ours.compute_mean_reprojection_error() - theirs.compute_mean_reprojection_error()) < 1e-9
+    assert np.abs(first_pose(ours) - start).max() < 1e-12  # held
+    f_two, c_two = _focal_and_centres(ours, names, true)
+    assert abs(f_two - FOCAL) < 1.0 and c_two < 0.001
+    iterations = {}
+    for strategy in ("lm", "dogleg"):
+        rec = displaced()
+        result = bundle_adjust(rec, adjustment_options(tolerance=1e-6, strategy=strategy), gauge="free")
+        ceres = result.ceres_summary
+        iterations[strategy] = ceres.num_successful_steps + ceres.num_unsuccessful_steps
+        focal, centres = _focal_and_centres(rec, names, true)
+        assert abs(focal - FOCAL) < 1.0 and centres < 0.001
+        assert abs(rec.compute_mean_reprojection_error() - ours.compute_mean_reprojection_error()) < 1e-3
+        assert np.abs(first_pose(rec) - start).max() > 1e-6  # nothing held: the first camera moved too
+    assert 0 < iterations["dogleg"] <= 100
+    with pytest.raises(ValueError, match="gauge"):
+        bundle_adjust(ours, adjustment_options(), gauge="three-points")
+    with pytest.raises(ValueError, match="strategy"):
+        adjustment_options(strategy="newton")
+
+
 def test_map_prior_intrinsics_is_the_fixed_mapping_then_one_free_adjustment(tmp_path):
     """``prior_intrinsics`` (``reconstruct --map-prior-intrinsics``): the mapper keeps COLMAP's prior
     (here the box's true intrinsics: 1.2 x the larger side, centred, no distortion) exactly, and the

@@ -73,6 +73,12 @@ FINAL_ROBUST: tuple[str, float] | tuple[()] = ("cauchy", 0.25)
 #: tolerance; 0: COLMAP's, which runs on to the gradient tolerance or 100 iterations): 1e-6, Ceres' own
 #: default (docs/design.md "SfM defaults", round 17's second try, with ``GLOBAL_BA_REFINEMENTS`` 1).
 BA_TOLERANCE = 1e-6
+#: the trust-region strategy (``sfm.refine.STRATEGIES``) and the gauge (``sfm.refine.GAUGES``) of the
+#: bundle adjustments after the mapping (the track refinement's and extension's, the final stages', the
+#: release of prior intrinsics; the mapper's own stay COLMAP's): COLMAP's Levenberg-Marquardt with two
+#: cameras held (docs/design.md "SfM defaults", round 21).
+BA_STRATEGY = "lm"
+BA_GAUGE = "two-cameras"
 #: the mapper (``sfm.database.MAPPERS``): COLMAP's incremental one.
 MAPPER = "incremental"
 #: with ``--mapper global``: the global positioning uses enough tracks for every image to see this many
@@ -101,6 +107,7 @@ COLLAPSED_SHARE = 0.03
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
+    from ..sfm.refine import GAUGES, STRATEGIES
     from .match import add_matcher_arguments
 
     p = subparsers.add_parser(
@@ -278,6 +285,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "stages') stops when an iteration lowers the cost by less than SHARE of it (Ceres' "
         "function_tolerance; default "
         f"{BA_TOLERANCE:g}; 0: COLMAP's, on to the gradient tolerance or 100 iterations); larger is faster",
+    )
+    p.add_argument(
+        "--ba-strategy", choices=STRATEGIES, default=BA_STRATEGY,
+        help="trust region of the bundle adjustments after the mapping (the track refinement's and "
+        "extension's, the final stages'; the mapper's own stay COLMAP's): lm (Levenberg-Marquardt, "
+        f"COLMAP's) or dogleg (default {BA_STRATEGY}, docs/design.md 'SfM defaults' round 21)",
+    )
+    p.add_argument(
+        "--ba-gauge", choices=GAUGES, default=BA_GAUGE,
+        help="what those bundle adjustments hold fixed: two-cameras (COLMAP's: the first camera and its "
+        "distance to the second) or free (nothing; the model may move as a whole, which no pose error "
+        f"sees); default {BA_GAUGE}, docs/design.md 'SfM defaults' round 21",
     )
     p.add_argument(
         "--refine-passes", type=int, default=0, metavar="N",
@@ -475,6 +494,8 @@ def run(args: argparse.Namespace) -> int:
             partial_share=args.retry_partial or None,
             global_filter_error=args.global_filter_error or None,
             map_share=args.map_share,
+            ba_strategy=args.ba_strategy,
+            ba_gauge=args.ba_gauge,
         )
     if args.export_hloc is not None:
         from ..sfm.hloc_io import write_hloc
@@ -584,15 +605,14 @@ def final_stages(args: argparse.Namespace, rec, report: bool = False, fixed: boo
     intrinsics stay. Returns what they did for the summary line ("" when both are off)."""
     from ..sfm.refine import filter_and_adjust, robust_adjust
 
-    done, tolerance = "", args.ba_tolerance
+    done, solver = "", {"tolerance": args.ba_tolerance, "strategy": args.ba_strategy, "gauge": args.ba_gauge}
     if args.final_robust:
         loss, scale = args.final_robust
-        robust_adjust(rec, loss, scale, report, fixed, tolerance=tolerance)
+        robust_adjust(rec, loss, scale, report, fixed, **solver)
         done = (f"; one {loss} adjustment at {scale:g} px, mean reprojection error "
                 f"{rec.compute_mean_reprojection_error():.3f} px")
     if args.final_max_error:
-        removed = filter_and_adjust(rec, args.final_max_error, report, fixed, passes=args.final_passes,
-                                    tolerance=tolerance)
+        removed = filter_and_adjust(rec, args.final_max_error, report, fixed, args.final_passes, **solver)
         done += (f"; {removed} observations off by more than {args.final_max_error:g} px removed "
                  f"({args.final_passes} pass{'es' if args.final_passes > 1 else ''} at most), mean "
                  f"reprojection error {rec.compute_mean_reprojection_error():.3f} px")
@@ -622,7 +642,7 @@ def refine_model(args: argparse.Namespace, images, model_path, match_fn=None, ma
         max_shift=max(MAX_SHIFT_PX, map_error + args.max_error) if loose else MAX_SHIFT_PX,
         max_error=args.max_error if loose or args.extend_tracks else None, extend=args.extend_tracks,
         extend_views=args.extend_views or None, passes=args.refine_passes or None, fixed_intrinsics=fixed,
-        tolerance=args.ba_tolerance,
+        tolerance=args.ba_tolerance, strategy=args.ba_strategy, gauge=args.ba_gauge,
     )
     final = final_stages(args, rec, report, fixed)
     tmp = unique_temp_path(model_path)

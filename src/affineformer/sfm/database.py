@@ -327,6 +327,8 @@ def run_mapping(
     tracks_per_view: int | None = None,
     global_filter_error: float | None = None,
     map_share: float | None = None,
+    ba_strategy: str = "lm",
+    ba_gauge: str = "two-cameras",
 ) -> ReconstructionSummary:
     """Incremental or global mapping (``mapper``, one of :data:`MAPPERS`); models are written to
     ``output_dir/0``, ``1``, ... (largest first).
@@ -334,7 +336,8 @@ def run_mapping(
     ``min_model_size`` defaults to ``min(10, number of images)`` so that small scenes still count.
     ``num_threads``: COLMAP's threads (-1: all). ``max_error``, ``global_ba_growth``,
     ``init_min_tri_angle``, ``fixed_intrinsics``, ``global_ba_refinements``, ``ba_tolerance``: see
-    :func:`mapping_options` (the tolerance also holds for the release's adjustment). ``release_intrinsics``:
+    :func:`mapping_options` (the tolerance also holds for the release's adjustment, with ``ba_strategy``
+    and ``ba_gauge``: :func:`~affineformer.sfm.refine.bundle_adjust`'s). ``release_intrinsics``:
     map with the database's intrinsics fixed (without EXIF, COLMAP's prior focal length, 1.2 x the
     larger image side), then give every model one bundle adjustment with them free
     (``reconstruct --map-prior-intrinsics``): a focal length estimated while few views are registered
@@ -393,7 +396,7 @@ def run_mapping(
             from .refine import adjustment_options, bundle_adjust
 
             for rec in ranked:
-                bundle_adjust(rec, adjustment_options(tolerance=ba_tolerance))
+                bundle_adjust(rec, adjustment_options(tolerance=ba_tolerance, strategy=ba_strategy), ba_gauge)
         staged = work / "models"
         staged.mkdir()
         for k, rec in enumerate(ranked):

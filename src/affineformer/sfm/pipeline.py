@@ -148,6 +148,8 @@ def reconstruct_from_cache(
     partial_share: float | None = None,
     global_filter_error: float | None = None,
     map_share: float | None = None,
+    ba_strategy: str = "lm",
+    ba_gauge: str = "two-cameras",
 ) -> tuple[MergedMatches, int, ReconstructionSummary]:
     """Merge the cached pairs with at least ``min_matches`` matches of confidence ``min_confidence``
     or more, write and verify the database, map.
@@ -184,7 +186,9 @@ def reconstruct_from_cache(
     more 3D points (:func:`partially_registered`; None: no retry; timing ``mapping_global_retry``; the
     summary's ``partial_registered`` says it ran). ``map_share``: every incremental mapping here maps a
     random share of the tracks and then triangulates all of them into its poses
-    (:func:`~affineformer.sfm.database.run_mapping`; None: every track).
+    (:func:`~affineformer.sfm.database.run_mapping`; None: every track). ``ba_strategy``, ``ba_gauge``:
+    those of the bundle adjustment that frees the prior intrinsics (``prior_intrinsics``, the collapse
+    retry; :func:`~affineformer.sfm.refine.bundle_adjust`).
 
     Returns:
         (MergedMatches, number of verified pairs, ReconstructionSummary).
@@ -233,7 +237,8 @@ def reconstruct_from_cache(
             database, image_dir, folder, num_threads=num_threads, max_error=max_error,
             global_ba_growth=growth, fixed_intrinsics=camera_params is not None, global_ba_refinements=rounds,
             ba_tolerance=ba_tolerance, tracks_per_view=tracks_per_view,
-            global_filter_error=global_filter_error, map_share=map_share, **options,
+            global_filter_error=global_filter_error, map_share=map_share, ba_strategy=ba_strategy,
+            ba_gauge=ba_gauge, **options,
         )
 
     summary = map_into(sparse, release_intrinsics=prior_intrinsics, mapper=mapper)

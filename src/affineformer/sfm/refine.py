@@ -133,35 +133,74 @@ def track_table(rec) -> dict[int, list[tuple[int, int]]]:
     return tracks
 
 
-def adjustment_options(report: bool = False, fixed_intrinsics: bool = False, tolerance: float = 0.0):
+#: the gauges of :func:`bundle_adjust` (``reconstruct --ba-gauge``): "two-cameras" holds the first
+#: camera's pose and the second's distance to it, as COLMAP's own bundle-adjustment controller does;
+#: "free" holds nothing, and the solver's damping takes care of the seven free directions (a
+#: similarity of the whole model, which no relative pose or reprojection sees).
+GAUGES = ("two-cameras", "free")
+#: the trust-region strategies of :func:`adjustment_options` (``reconstruct --ba-strategy``): Ceres'
+#: Levenberg-Marquardt (COLMAP's) and its dogleg.
+STRATEGIES = ("lm", "dogleg")
+
+
+def adjustment_options(
+    report: bool = False, fixed_intrinsics: bool = False, tolerance: float = 0.0, strategy: str = "lm"
+):
     """pycolmap's bundle-adjustment options: the solver's report printed when ``report``; every
     camera's intrinsics kept when ``fixed_intrinsics`` (known cameras). ``tolerance``: the solver
     stops when an iteration lowers the cost by less than this share of it (Ceres'
     ``function_tolerance``; COLMAP's 0 runs on until the gradient tolerance or 100 iterations;
-    ``reconstruct --ba-tolerance``)."""
+    ``reconstruct --ba-tolerance``). ``strategy``: the trust region, one of :data:`STRATEGIES`
+    (``reconstruct --ba-strategy``)."""
     import pycolmap
 
     if not tolerance >= 0.0:
         raise ValueError(f"bundle-adjustment tolerance must be at least 0, got {tolerance}")
+    if strategy not in STRATEGIES:
+        raise ValueError(f"bundle-adjustment strategy must be one of {STRATEGIES}, got {strategy!r}")
     options = pycolmap.BundleAdjustmentOptions()
     options.print_summary = report
-    options.ceres.solver_options.function_tolerance = float(tolerance)
+    solver = options.ceres.solver_options
+    solver.function_tolerance = float(tolerance)
+    kinds = type(solver.trust_region_strategy_type)
+    solver.trust_region_strategy_type = kinds.DOGLEG if strategy == "dogleg" else kinds.LEVENBERG_MARQUARDT
     if fixed_intrinsics:
         options.refine_focal_length = options.refine_principal_point = options.refine_extra_params = False
     return options
 
 
-def bundle_adjust(rec, options) -> None:
-    """``pycolmap.bundle_adjustment(rec, options)`` with COLMAP's log level as it was before the call:
-    pycolmap 4.2 resets it to INFO, after which a ``reconstruct --quiet`` run would print every later
-    stage's log and solver report."""
+def bundle_adjust(rec, options, gauge: str = "two-cameras"):
+    """One bundle adjustment of every registered image and 3D point of ``rec`` (pycolmap Reconstruction,
+    in place) with ``options`` (:func:`adjustment_options`) and the gauge ``gauge`` of :data:`GAUGES`
+    (``reconstruct --ba-gauge``); returns pycolmap's solver summary.
+
+    With "two-cameras" this is ``pycolmap.bundle_adjustment``: COLMAP's controller drops the
+    observations behind their cameras, adjusts with that gauge and updates the points' errors; the
+    same steps run here through pycolmap's adjuster, so that the gauge is a choice. Why "free"
+    (docs/design.md "SfM defaults", round 21): after the track refinement the mapped model's shared
+    focal length can be far off (on a street sequence 307 px mapped, 507 px true), and with two
+    cameras held Levenberg-Marquardt crawls along the focal length's valley (100 iterations, still
+    27 px short); with nothing held it converges in 77 iterations, the dogleg in 35, at the same
+    optimum (COLMAP's controller notes that leaving the gauge free looked faster). The log level is
+    restored after the call: pycolmap 4.2 resets it to INFO, after which a ``reconstruct --quiet``
+    run would print every later stage's log and solver report."""
     import pycolmap
 
+    if gauge not in GAUGES:
+        raise ValueError(f"bundle-adjustment gauge must be one of {GAUGES}, got {gauge!r}")
     level = pycolmap.logging.minloglevel
     try:
-        pycolmap.bundle_adjustment(rec, options)
+        pycolmap.ObservationManager(rec).filter_observations_with_negative_depth()
+        config = pycolmap.BundleAdjustmentConfig()
+        for iid in rec.reg_image_ids():
+            config.add_image(iid)
+        if gauge == "two-cameras":
+            config.fix_gauge(pycolmap.BundleAdjustmentGauge.TWO_CAMS_FROM_WORLD)
+        summary = pycolmap.create_default_bundle_adjuster(options, config, rec).solve()
+        rec.update_point_3d_errors()
     finally:
         pycolmap.logging.minloglevel = level
+    return summary
 
 
 #: the robust losses of :func:`robust_adjust` (pycolmap's ``LossFunctionType`` names, lower case)
@@ -170,34 +209,36 @@ ROBUST_LOSSES = ("cauchy", "soft_l1", "huber")
 
 def robust_adjust(
     rec, loss: str, scale: float, report: bool = False, fixed_intrinsics: bool = False, num_threads: int = -1,
-    tolerance: float = 0.0,
+    tolerance: float = 0.0, strategy: str = "lm", gauge: str = "two-cameras",
 ) -> None:
     """One bundle adjustment of ``rec`` (pycolmap Reconstruction, in place) with a robust ``loss`` of
     :data:`ROBUST_LOSSES` at ``scale`` pixels instead of the squared loss: residuals well beyond the
     scale pull far less, so a few wrong observations of a track bend the model less
     (``reconstruct --final-robust``; docs/design.md "SfM defaults", round 16). ``num_threads``: the
-    solver's (-1: all). ``tolerance``: :func:`adjustment_options`'."""
+    solver's (-1: all). ``tolerance``, ``strategy``: :func:`adjustment_options`'; ``gauge``:
+    :func:`bundle_adjust`'s."""
     import pycolmap
 
     if loss not in ROBUST_LOSSES or not scale > 0:
         raise ValueError(f"robust loss not one of {ROBUST_LOSSES} or scale not positive: {loss}:{scale}")
-    options = adjustment_options(report, fixed_intrinsics, tolerance)
+    options = adjustment_options(report, fixed_intrinsics, tolerance, strategy)
     options.ceres.loss_function_type = getattr(pycolmap.LossFunctionType, loss.upper())
     options.ceres.loss_function_scale = float(scale)
     options.ceres.solver_options.num_threads = int(num_threads)
-    bundle_adjust(rec, options)
+    bundle_adjust(rec, options, gauge)
 
 
 def filter_and_adjust(
     rec, max_error: float, report: bool = False, fixed_intrinsics: bool = False, passes: int = 1,
-    tolerance: float = 0.0,
+    tolerance: float = 0.0, strategy: str = "lm", gauge: str = "two-cameras",
 ) -> int:
     """COLMAP's outlier filter at ``max_error`` pixels (every 3D point loses its observations
     reprojected farther, and points left with fewer than two or a triangulation angle below
     :data:`FILTER_MIN_TRI_ANGLE` go), then a bundle adjustment of ``rec`` (pycolmap Reconstruction,
     in place; :func:`adjustment_options`); ``passes`` times, stopping early after a pass that
     removes nothing (each adjustment moves the model, and more observations can cross the bound).
-    ``tolerance``: :func:`adjustment_options`'. Returns the observations removed in all."""
+    ``tolerance``, ``strategy``: :func:`adjustment_options`'; ``gauge``: :func:`bundle_adjust`'s.
+    Returns the observations removed in all."""
     import pycolmap
 
     def observations() -> int:
@@ -208,7 +249,7 @@ def filter_and_adjust(
         pycolmap.ObservationManager(rec).filter_all_points3D(float(max_error), FILTER_MIN_TRI_ANGLE)
         if k > 0 and observations() == count:
             break  # nothing crossed the bound since the last adjustment: that model stands
-        bundle_adjust(rec, adjustment_options(report, fixed_intrinsics, tolerance))
+        bundle_adjust(rec, adjustment_options(report, fixed_intrinsics, tolerance, strategy), gauge)
         count = observations()
     return first - count
 
@@ -216,7 +257,7 @@ def filter_and_adjust(
 def refine_reconstruction(
     rec, matcher, image_dir, rounds: int = 1, max_shift: float = MAX_SHIFT_PX, max_error: float | None = None,
     extend: bool = False, extend_views: int | None = None, passes: int | None = None,
-    fixed_intrinsics: bool = False, tolerance: float = 0.0,
+    fixed_intrinsics: bool = False, tolerance: float = 0.0, strategy: str = "lm", gauge: str = "two-cameras",
 ) -> RefinementStats:
     """Refine the observations of ``rec`` (pycolmap Reconstruction, modified in place) with the
     ``matcher``'s network (:class:`affineformer.Matcher`: its loading, resizing and precision), then
@@ -228,8 +269,8 @@ def refine_reconstruction(
     ``extend``: after each round, :func:`extend_tracks` (needs ``max_error``), then bundle adjustment,
     the filter and bundle adjustment again; ``extend_views``: its ``max_views``. ``passes``: refiner passes
     per observation (None: the model's ``fine_iterations``). ``fixed_intrinsics``: every bundle adjustment
-    keeps the cameras' intrinsics (known cameras). ``tolerance``: every bundle adjustment's
-    (:func:`adjustment_options`)."""
+    keeps the cameras' intrinsics (known cameras). ``tolerance``, ``strategy``, ``gauge``: every bundle
+    adjustment's (:func:`adjustment_options`, :func:`bundle_adjust`)."""
     from pathlib import Path
 
     import pycolmap
@@ -277,9 +318,9 @@ def refine_reconstruction(
     report = pycolmap.logging.minloglevel <= 0
 
     def adjust() -> None:
-        bundle_adjust(rec, adjustment_options(report, fixed_intrinsics, tolerance))
+        bundle_adjust(rec, adjustment_options(report, fixed_intrinsics, tolerance, strategy), gauge)
         if max_error is not None:
-            filter_and_adjust(rec, max_error, report, fixed_intrinsics, tolerance=tolerance)
+            filter_and_adjust(rec, max_error, report, fixed_intrinsics, 1, tolerance, strategy, gauge)
 
     before = float(rec.compute_mean_reprojection_error())
     shifts: list[float] = []
