@@ -115,6 +115,10 @@ ROUNDS: dict[int, dict[str, tuple[list[str], str]]] = {
         "ba-free-dogleg-refine-passes-2": (
             ["--ba-gauge", "free", "--ba-strategy", "dogleg", "--refine-passes", "2"], "speed"),
     },
+    22: {  # round 21's second candidate again, on new sequences run one at a time on both threads
+        "ba-free-dogleg-refine-passes-2": (
+            ["--ba-gauge", "free", "--ba-strategy", "dogleg", "--refine-passes", "2"], "speed"),
+    },
 }
 
 
