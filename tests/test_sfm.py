@@ -1167,6 +1167,11 @@ def test_reconstruct_defaults_of_the_sfm_rounds():
             settle_options(ns)
     with pytest.raises(SystemExit):  # the parser refuses an unknown mapper
         cli.build_parser().parse_args(["reconstruct", "a", "b", "--mapper", "hierarchical"])
+    # --map-share acts on the incremental mapper only: with the global one it is refused, not ignored
+    ns = cli.build_parser().parse_args(["reconstruct", "a", "b", "--mapper", "global", "--map-share", "0.5"])
+    with pytest.raises(UserError, match="--map-share applies to the incremental mapper"):
+        settle_options(ns)
+    settle_options(cli.build_parser().parse_args(["reconstruct", "a", "b", "--mapper", "global"]))
 
 
 def _max_observation_error(model_dir) -> float:

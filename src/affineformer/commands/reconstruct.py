@@ -415,6 +415,8 @@ def settle_options(args: argparse.Namespace) -> None:
         raise UserError(f"--global-filter-error must be at least 0, got {args.global_filter_error:g}")
     if not 0.0 < args.map_share <= 1.0:
         raise UserError(f"--map-share must be a share in (0, 1], got {args.map_share:g}")
+    if args.map_share < 1.0 and args.mapper == "global":  # it would be ignored: say so instead
+        raise UserError("--map-share applies to the incremental mapper; the global one has --tracks-per-view")
     if args.tracks_per_view < 0:
         raise UserError(f"--tracks-per-view must be at least 0, got {args.tracks_per_view}")
     if not args.global_ba_growth > 1.0:
