@@ -600,6 +600,12 @@ def coarse_lattices(args: argparse.Namespace, images, names) -> tuple[dict, floa
     return lattices, bound
 
 
+def adjustment_solver(args: argparse.Namespace) -> dict:
+    """How the bundle adjustments after the mapping solve (``--ba-tolerance``, ``--ba-strategy``,
+    ``--ba-gauge``), as the keyword arguments of ``sfm.refine``'s adjusting functions."""
+    return {"tolerance": args.ba_tolerance, "strategy": args.ba_strategy, "gauge": args.ba_gauge}
+
+
 def final_stages(args: argparse.Namespace, rec, report: bool = False, fixed: bool = False) -> str:
     """The stages of ``reconstruct`` after the track refinement, on ``rec`` (pycolmap Reconstruction, in
     place): ``--final-robust``'s adjustment, then ``--final-max-error``'s filter and adjustments
@@ -607,7 +613,7 @@ def final_stages(args: argparse.Namespace, rec, report: bool = False, fixed: boo
     intrinsics stay. Returns what they did for the summary line ("" when both are off)."""
     from ..sfm.refine import filter_and_adjust, robust_adjust
 
-    done, solver = "", {"tolerance": args.ba_tolerance, "strategy": args.ba_strategy, "gauge": args.ba_gauge}
+    done, solver = "", adjustment_solver(args)
     if args.final_robust:
         loss, scale = args.final_robust
         robust_adjust(rec, loss, scale, report, fixed, **solver)
@@ -644,7 +650,7 @@ def refine_model(args: argparse.Namespace, images, model_path, match_fn=None, ma
         max_shift=max(MAX_SHIFT_PX, map_error + args.max_error) if loose else MAX_SHIFT_PX,
         max_error=args.max_error if loose or args.extend_tracks else None, extend=args.extend_tracks,
         extend_views=args.extend_views or None, passes=args.refine_passes or None, fixed_intrinsics=fixed,
-        tolerance=args.ba_tolerance, strategy=args.ba_strategy, gauge=args.ba_gauge,
+        **adjustment_solver(args),
     )
     final = final_stages(args, rec, report, fixed)
     tmp = unique_temp_path(model_path)

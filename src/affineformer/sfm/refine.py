@@ -320,7 +320,8 @@ def refine_reconstruction(
     def adjust() -> None:
         bundle_adjust(rec, adjustment_options(report, fixed_intrinsics, tolerance, strategy), gauge)
         if max_error is not None:
-            filter_and_adjust(rec, max_error, report, fixed_intrinsics, 1, tolerance, strategy, gauge)
+            filter_and_adjust(rec, max_error, report, fixed_intrinsics, tolerance=tolerance,
+                              strategy=strategy, gauge=gauge)
 
     before = float(rec.compute_mean_reprojection_error())
     shifts: list[float] = []
