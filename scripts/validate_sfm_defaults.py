@@ -119,6 +119,15 @@ ROUNDS: dict[int, dict[str, tuple[list[str], str]]] = {
         "ba-free-dogleg-refine-passes-2": (
             ["--ba-gauge", "free", "--ba-strategy", "dogleg", "--refine-passes", "2"], "speed"),
     },
+    23: {  # the extension into two views with round 21's solver, and with two refiner passes, both on one shared
+        # mapping per sequence (--share-mapping); both set common options: at most one is adopted (the higher
+        # AUC@5; ties: the first)
+        "ba-free-dogleg-extend-views-2": (
+            ["--ba-gauge", "free", "--ba-strategy", "dogleg", "--extend-views", "2"], "speed"),
+        "ba-free-dogleg-extend-views-2-refine-passes-2": (
+            ["--ba-gauge", "free", "--ba-strategy", "dogleg", "--extend-views", "2", "--refine-passes", "2"],
+            "speed"),
+    },
 }
 
 
@@ -142,7 +151,8 @@ AFTER_MATCHING = after_matching()
 #: of one unrefined model of the defaults' options (COLMAP maps on one thread here, so the same
 #: matches map to the same model) instead of mapping again.
 AFTER_MAPPING = {"--refine-tracks", "--extend-tracks", "--no-extend-tracks", "--extend-views",
-                 "--refine-passes"}
+                 "--refine-passes", "--ba-gauge", "--ba-strategy", "--final-max-error", "--final-passes",
+                 "--final-robust"}
 #: reconstruct options that act on the final model alone: with ``--from-final`` a run differing from the
 #: defaults only in these applies them to a copy of the model of an earlier run made with FINAL_OFF.
 AFTER_REFINEMENT = {"--final-max-error", "--final-passes", "--final-robust"}
