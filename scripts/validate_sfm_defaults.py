@@ -119,9 +119,9 @@ ROUNDS: dict[int, dict[str, tuple[list[str], str]]] = {
         "ba-free-dogleg-refine-passes-2": (
             ["--ba-gauge", "free", "--ba-strategy", "dogleg", "--refine-passes", "2"], "speed"),
     },
-    23: {  # the extension into two views with round 21's solver, and with two refiner passes, both on one shared
-        # mapping per sequence (--share-mapping); both set common options: at most one is adopted (the higher
-        # AUC@5; ties: the first)
+    23: {  # the extension into two views with round 21's solver, and with two refiner passes, both on one
+        # shared mapping per sequence (--share-mapping); both set common options: at most one is adopted (the
+        # higher AUC@5; ties: the first)
         "ba-free-dogleg-extend-views-2": (
             ["--ba-gauge", "free", "--ba-strategy", "dogleg", "--extend-views", "2"], "speed"),
         "ba-free-dogleg-extend-views-2-refine-passes-2": (

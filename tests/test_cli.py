@@ -256,7 +256,7 @@ def test_reconstruct_shards_resume_and_database(tmp_path, capsys):
              "--refine-passes", "2", "--retry-init-angle", "2", "--final-max-error", "1.5",
              "--final-passes", "2", "--map-prior-intrinsics", "--retry-collapsed", "0.5",
              "--final-robust", "cauchy:0.5", "--ba-tolerance", "0", "--global-ba-refinements", "5",
-             "--map-share", "0.5", "--ba-strategy", "dogleg", "--ba-gauge", "free"]
+             "--map-share", "0.5", "--ba-strategy", "lm", "--ba-gauge", "two-cameras"]
     capsys.readouterr()
     assert main([*common, *after]) in (0, 1)
     printed = capsys.readouterr().out

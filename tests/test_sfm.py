@@ -1083,15 +1083,23 @@ def test_reconstruct_defaults_of_the_sfm_rounds():
     with pytest.raises(UserError, match="not found"):
         run(ns)
     assert ns.refine_tracks == REFINE_TRACKS and ns.extend_tracks is True
-    # round 9: the extension tries at most EXTEND_VIEWS views per track where it runs; without it
-    # the limit stays off, and no error; the refiner keeps the weights' own passes
-    from affineformer.commands.reconstruct import EXTEND_VIEWS, settle_options
+    # rounds 9 and 23: the extension tries at most EXTEND_VIEWS views per track where it runs; without
+    # it the limit stays off, and no error; round 23: the refiner makes REFINE_PASSES passes where the
+    # refinement runs, and none is set without it
+    from affineformer.commands.reconstruct import EXTEND_VIEWS, REFINE_PASSES, settle_options
 
-    assert EXTEND_VIEWS == 4 and (ns.extend_views, ns.refine_passes) == (EXTEND_VIEWS, 0)
+    assert (EXTEND_VIEWS, REFINE_PASSES) == (2, 2)
+    assert (ns.extend_views, ns.refine_passes) == (EXTEND_VIEWS, REFINE_PASSES)
+    # round 23: the adjustments after the mapping solve with the dogleg and a free gauge
+    from affineformer.commands.reconstruct import BA_GAUGE, BA_STRATEGY, adjustment_solver
+
+    assert (BA_GAUGE, BA_STRATEGY) == ("free", "dogleg")
+    assert adjustment_solver(ns) == {"tolerance": 1e-6, "strategy": "dogleg", "gauge": "free"}
     for off in (["--no-extend-tracks"], ["--refine-tracks", "0"]):
         ns = cli.build_parser().parse_args(["reconstruct", "a", "b", *off])
         settle_options(ns)
         assert ns.extend_views == 0
+        assert ns.refine_passes == (0 if "--refine-tracks" in off else REFINE_PASSES)
     zero = ["--extend-views", "0", "--refine-passes", "0"]
     ns = cli.build_parser().parse_args(["reconstruct", "a", "b", *zero])
     settle_options(ns)  # 0: every covisible view, as before round 9

@@ -176,6 +176,14 @@ def test_sfm_defaults_rule(load_script):
     assert all(script.matching_options(opts, script.AFTER_REFINEMENT) == ()
                for r in (11, 12, 13) for opts, _ in script.ROUNDS[r].values())
     assert script.matching_options(["--extend-views", "0"], script.AFTER_REFINEMENT) != ()
+    # round 23: the solver of the adjustments after the mapping and the final stages share one mapping
+    # (--share-mapping); --ba-tolerance acts in the mapper too, so it does not
+    post = ["--ba-gauge", "free", "--ba-strategy", "dogleg", "--extend-views", "2", "--refine-passes", "2",
+            "--final-robust", "off", "--final-max-error", "0", "--final-passes", "1"]
+    assert script.matching_options(post, script.AFTER_MAPPING) == ()
+    assert all(script.matching_options(opts, script.AFTER_MAPPING) == ()
+               for opts, _ in script.ROUNDS[23].values())
+    assert script.matching_options(["--ba-tolerance", "0"], script.AFTER_MAPPING) == ("--ba-tolerance", "0")
     with pytest.raises(ValueError):
         script.verdict(base, base, "other")
     assert script.matching_options(shipped_flags := ["--weights", "default", "--coarse-tracks",

@@ -47,9 +47,14 @@ EXTEND_TRACKS = True
 #: rounds of multi-view track refinement by default (round 4; with ``--backend torch`` only).
 REFINE_TRACKS = 1
 #: the track extension tries at most this many views per track, those farthest from its reference
-#: (0: every covisible view); docs/design.md "SfM defaults", round 9: pooled AUC@5 97.8 -> 97.7 on six
-#: validation sequences in 41 % less time end to end; round 10 kept it (every view +0.21 on ten).
-EXTEND_VIEWS = 4
+#: (0: every covisible view); docs/design.md "SfM defaults", round 9: 4, pooled AUC@5 97.8 -> 97.7 on six
+#: validation sequences in 41 % less time end to end; round 10 kept it (every view +0.21 on ten); round 23:
+#: 2, with ``REFINE_PASSES`` and the free gauge and dogleg below (pooled AUC@5 97.9 -> 98.2 on three
+#: validation sequences in 18 % less time end to end).
+EXTEND_VIEWS = 2
+#: the refiner's passes per observation in the track refinement and extension (0: the weights' own
+#: ``fine_iterations``, 4 for the shipped file, as in matching): 2 (docs/design.md "SfM defaults", round 23).
+REFINE_PASSES = 2
 #: where the mapping registers nothing, map once more with the initial pair's triangulation-angle
 #: bound started at this many degrees instead of COLMAP's 16 (the mapper halves it to 2 and 1);
 #: docs/design.md "SfM defaults", low parallax: room-779 (about 2 degrees between the frames of a pair)
@@ -75,10 +80,12 @@ FINAL_ROBUST: tuple[str, float] | tuple[()] = ("cauchy", 0.25)
 BA_TOLERANCE = 1e-6
 #: the trust-region strategy (``sfm.refine.STRATEGIES``) and the gauge (``sfm.refine.GAUGES``) of the
 #: bundle adjustments after the mapping (the track refinement's and extension's, the final stages', the
-#: release of prior intrinsics; the mapper's own stay COLMAP's): COLMAP's Levenberg-Marquardt with two
-#: cameras held (docs/design.md "SfM defaults", round 21).
-BA_STRATEGY = "lm"
-BA_GAUGE = "two-cameras"
+#: release of prior intrinsics; the mapper's own stay COLMAP's): the dogleg with nothing held, where
+#: COLMAP's Levenberg-Marquardt with two cameras held crawled along the shared focal length's valley
+#: (docs/design.md "SfM defaults", rounds 21 and 22 failed them alone, round 23 adopted them with
+#: ``EXTEND_VIEWS`` 2 and ``REFINE_PASSES`` 2; ``--ba-gauge two-cameras --ba-strategy lm`` is COLMAP's).
+BA_STRATEGY = "dogleg"
+BA_GAUGE = "free"
 #: the mapper (``sfm.database.MAPPERS``): COLMAP's incremental one.
 MAPPER = "incremental"
 #: with ``--mapper global``: the global positioning uses enough tracks for every image to see this many
@@ -249,7 +256,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--extend-views", type=int, default=None, metavar="N",
         help="with --extend-tracks: try at most N views per track, those farthest from its reference view "
         f"(0: every covisible view; default {EXTEND_VIEWS} with the extension, docs/design.md 'SfM defaults' "
-        "round 9)",
+        "rounds 9 and 23)",
     )
     p.add_argument(
         "--final-max-error", type=float, default=None, metavar="PX",
@@ -290,18 +297,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--ba-strategy", choices=STRATEGIES, default=BA_STRATEGY,
         help="trust region of the bundle adjustments after the mapping (the track refinement's and "
         "extension's, the final stages'; the mapper's own stay COLMAP's): lm (Levenberg-Marquardt, "
-        f"COLMAP's) or dogleg (default {BA_STRATEGY}, docs/design.md 'SfM defaults' round 21)",
+        f"COLMAP's) or dogleg (default {BA_STRATEGY}, docs/design.md 'SfM defaults' rounds 21-23)",
     )
     p.add_argument(
         "--ba-gauge", choices=GAUGES, default=BA_GAUGE,
         help="what those bundle adjustments hold fixed: two-cameras (COLMAP's: the first camera and its "
         "distance to the second) or free (nothing; the model may move as a whole, which no pose error "
-        f"sees); default {BA_GAUGE}, docs/design.md 'SfM defaults' round 21",
+        f"sees); default {BA_GAUGE}, docs/design.md 'SfM defaults' rounds 21-23",
     )
     p.add_argument(
-        "--refine-passes", type=int, default=0, metavar="N",
-        help="passes of the refiner per observation in the track refinement and extension (default 0: the "
-        "weights' own number of refinement passes, as in matching); fewer is faster",
+        "--refine-passes", type=int, default=None, metavar="N",
+        help="passes of the refiner per observation in the track refinement and extension (0: the weights' "
+        f"own number of refinement passes, as in matching; default {REFINE_PASSES} where the refinement "
+        "runs, docs/design.md 'SfM defaults' round 23); fewer is faster",
     )
     p.add_argument(
         "--export-hloc", metavar="DIR", default=None,
@@ -360,12 +368,14 @@ def settle_options(args: argparse.Namespace) -> None:
         raise UserError("--refine-tracks reads the network's fine features: use --backend torch")
     if args.extend_tracks is None:  # the default follows the refinement it needs
         args.extend_tracks = EXTEND_TRACKS and args.refine_tracks > 0
-    if args.extend_views is None:  # round 9's default applies where the extension it limits runs
+    if args.extend_views is None:  # round 9's (23's) default applies where the extension it limits runs
         args.extend_views = EXTEND_VIEWS if args.extend_tracks else 0
     if args.extend_views < 0:
         raise UserError(f"--extend-views must be at least 0, got {args.extend_views}")
     if args.extend_views and not args.extend_tracks:
         raise UserError("--extend-views limits --extend-tracks: give both")
+    if args.refine_passes is None:  # round 23's default applies where the refinement it sets runs
+        args.refine_passes = REFINE_PASSES if args.refine_tracks > 0 else 0
     if args.refine_passes < 0:
         raise UserError(f"--refine-passes must be at least 0, got {args.refine_passes}")
     if args.refine_passes and args.refine_tracks < 1:
