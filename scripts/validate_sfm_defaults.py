@@ -128,6 +128,12 @@ ROUNDS: dict[int, dict[str, tuple[list[str], str]]] = {
             ["--ba-gauge", "free", "--ba-strategy", "dogleg", "--extend-views", "2", "--refine-passes", "2"],
             "speed"),
     },
+    24: {  # the incremental mapper: the initial pair's search from 4 degrees, and one round of each local
+        # adjustment; both set --init-angle: at most one is adopted (the higher AUC@5; ties: the first)
+        "init-angle-4": (["--init-angle", "4"], "speed"),
+        "init-angle-4-local-ba-refinements-1": (
+            ["--init-angle", "4", "--local-ba-refinements", "1"], "speed"),
+    },
 }
 
 

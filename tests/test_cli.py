@@ -166,6 +166,13 @@ def test_reconstruct_bad_input(tmp_path, capsys):
     argv = ["reconstruct", str(tmp_path / "imgs"), str(tmp_path / "out"), "--retry-init-angle", "16"]
     assert main(argv) == 2
     assert_one_line_error(capsys, "--retry-init-angle")
+    argv = ["reconstruct", str(tmp_path / "imgs"), str(tmp_path / "out"), "--init-angle", "4",
+            "--retry-init-angle", "5"]
+    assert main(argv) == 2
+    assert_one_line_error(capsys, "--retry-init-angle")
+    for bad in (["--init-angle", "0"], ["--local-ba-refinements", "0"]):
+        assert main(["reconstruct", str(tmp_path / "imgs"), str(tmp_path / "out"), *bad]) == 2
+        assert_one_line_error(capsys, bad[0])
     assert main(["reconstruct", str(tmp_path / "imgs"), str(tmp_path / "out"), "--refine-passes", "-1"]) == 2
     assert_one_line_error(capsys, "--refine-passes")
     argv = ["reconstruct", str(tmp_path / "imgs"), str(tmp_path / "out"), "--refine-tracks", "0",
@@ -256,7 +263,8 @@ def test_reconstruct_shards_resume_and_database(tmp_path, capsys):
              "--refine-passes", "2", "--retry-init-angle", "2", "--final-max-error", "1.5",
              "--final-passes", "2", "--map-prior-intrinsics", "--retry-collapsed", "0.5",
              "--final-robust", "cauchy:0.5", "--ba-tolerance", "0", "--global-ba-refinements", "5",
-             "--map-share", "0.5", "--ba-strategy", "lm", "--ba-gauge", "two-cameras"]
+             "--map-share", "0.5", "--ba-strategy", "lm", "--ba-gauge", "two-cameras",
+             "--init-angle", "8", "--local-ba-refinements", "1"]
     capsys.readouterr()
     assert main([*common, *after]) in (0, 1)
     printed = capsys.readouterr().out

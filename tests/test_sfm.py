@@ -807,6 +807,39 @@ def test_low_parallax_maps_only_with_the_retry_from_a_lower_initial_angle(tmp_pa
     assert abs(next(iter(rec.cameras.values())).focal_length - FOCAL) < 0.02 * FOCAL
 
 
+def test_first_mapping_from_a_lower_initial_angle_is_the_retrys_mapping(tmp_path):
+    """``init_angle`` (``reconstruct --init-angle``): the low-parallax box views above, mapped first from
+    4 degrees, register all four in the first mapping, the model of the retry from 4 degrees (the same
+    search: 4, 2, 1), with no retry run; a retry from the first mapping's own angle would repeat it
+    and does not run. ``local_ba_refinements`` reaches COLMAP's options, and one round still maps the
+    box with its true cameras."""
+    from affineformer.sfm.database import COLMAP_LOCAL_BA_REFINEMENTS, mapping_options
+
+    images, names, cams, gt = box_with_matches(tmp_path, azimuths=(40.0, 43.0))
+    retried, _ = _map_each_value(tmp_path / "retry", images, names, gt, "retry_init_angle", (4.0,))
+    first, timings = _map_each_value(tmp_path / "first", images, names, gt, "init_angle", (4.0,),
+                                     retry_init_angle=4.0)
+    assert first[4.0].num_registered == 4 and first[4.0].init_min_tri_angle == 4.0
+    assert "mapping_retry" not in timings[4.0]
+    a = import_pycolmap().Reconstruction(str(retried[4.0].path))
+    b = import_pycolmap().Reconstruction(str(first[4.0].path))
+    assert a.num_points3D() == b.num_points3D()
+    for n in names:
+        np.testing.assert_allclose(b.find_image_with_name(n).projection_center(),
+                                   a.find_image_with_name(n).projection_center(), atol=1e-9)
+    assert COLMAP_LOCAL_BA_REFINEMENTS == 2 and mapping_options().ba_local_max_refinements == 2
+    assert mapping_options(local_ba_refinements=1).ba_local_max_refinements == 1
+    with pytest.raises(ValueError, match="local_ba_refinements"):
+        mapping_options(local_ba_refinements=0)
+    (tmp_path / "healthy").mkdir()
+    images, names, cams, gt = box_with_matches(tmp_path / "healthy")
+    one, _ = _map_each_value(tmp_path / "healthy", images, names, gt, "local_ba_refinements", (1,))
+    rec = import_pycolmap().Reconstruction(str(one[1].path))
+    assert rec.num_reg_images() == 4
+    est = np.array([rec.find_image_with_name(n).projection_center() for n in names])
+    assert _umeyama_residual(est, np.array([-R.T @ t for R, t in cams])) < 0.02
+
+
 def test_global_retry_maps_a_failed_incremental_mapping_again(tmp_path):
     """``partial_share`` (``reconstruct --retry-partial``): the low-parallax box views, with the
     incremental mapper's own retry off, register nothing; the global mapper, which needs no initial
@@ -1112,6 +1145,18 @@ def test_reconstruct_defaults_of_the_sfm_rounds():
     from affineformer.commands.reconstruct import RETRY_INIT_ANGLE
 
     assert RETRY_INIT_ANGLE == 4.0 and args.retry_init_angle == RETRY_INIT_ANGLE
+    # the first mapping starts at COLMAP's 16 degrees with COLMAP's 2 local rounds; where it starts at
+    # the retry's angle or below, the default retry would repeat it and is off
+    from affineformer.commands.reconstruct import INIT_ANGLE, LOCAL_BA_REFINEMENTS
+
+    assert (INIT_ANGLE, LOCAL_BA_REFINEMENTS) == (16.0, 2)
+    assert (args.init_angle, args.local_ba_refinements) == (INIT_ANGLE, LOCAL_BA_REFINEMENTS)
+    ns = cli.build_parser().parse_args(["reconstruct", "a", "b", "--init-angle", "4"])
+    settle_options(ns)
+    assert ns.retry_init_angle == 0.0
+    ns = cli.build_parser().parse_args(["reconstruct", "a", "b", "--init-angle", "8"])
+    settle_options(ns)
+    assert ns.retry_init_angle == RETRY_INIT_ANGLE
     settle_options(cli.build_parser().parse_args(["reconstruct", "a", "b", "--retry-init-angle", "0"]))
     for bad in ("-1", "16"):
         ns = cli.build_parser().parse_args(["reconstruct", "a", "b", "--retry-init-angle", bad])

@@ -158,9 +158,12 @@ def test_coarse_lattice_is_where_the_matcher_puts_first_image_keypoints():
 def test_reconstruct_with_coarse_tracks(tmp_path, capsys):
     """``reconstruct --coarse-tracks`` on the 6 small frames of the test above: the same matches give
     longer tracks than the 1 px merge (every image's keypoints are its cell centres in all pairs), the
-    mapping runs at half a cell's diagonal, the refinement moves the observations and keeps the cameras."""
+    mapping runs at half a cell's diagonal, the refinement moves the observations and keeps the cameras.
+    The track extension is off in both runs: it adds observations to either merge's tracks, and the
+    lengths compared here are the merge's."""
     seq = sfm.render_sequence("room", tmp_path / "cache", n_frames=6, size=(192, 144))
-    options = ["--refine-tracks", "1", "--min-confidence", "0", "--max-error", "4", "--keypoint-stride", "1"]
+    options = ["--refine-tracks", "1", "--min-confidence", "0", "--max-error", "4", "--keypoint-stride", "1",
+               "--no-extend-tracks"]
     fine, fine_stats = sfm.run_affineformer(seq, tmp_path / "fine", "sequential:2", options)
     fine_out = capsys.readouterr().out
     shutil.copytree(tmp_path / "fine" / "matches", tmp_path / "coarse" / "matches")  # the same matches

@@ -86,6 +86,12 @@ BA_TOLERANCE = 1e-6
 #: ``EXTEND_VIEWS`` 2 and ``REFINE_PASSES`` 2; ``--ba-gauge two-cameras --ba-strategy lm`` is COLMAP's).
 BA_STRATEGY = "dogleg"
 BA_GAUGE = "free"
+#: the incremental mapper's first bound on the initial pair's median triangulation angle (degrees; the
+#: mapper halves it twice where no pair meets it, each failed search a pass over the pairs): COLMAP's 16.
+INIT_ANGLE = 16.0
+#: the most rounds of each of the incremental mapper's local bundle adjustments (``sfm.database``'s
+#: ``mapping_options``): COLMAP's 2.
+LOCAL_BA_REFINEMENTS = 2
 #: the mapper (``sfm.database.MAPPERS``): COLMAP's incremental one.
 MAPPER = "incremental"
 #: with ``--mapper global``: the global positioning uses enough tracks for every image to see this many
@@ -172,10 +178,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "docs/design.md 'SfM defaults'; COLMAP's own is 4)",
     )
     p.add_argument(
+        "--init-angle", type=float, default=INIT_ANGLE, metavar="DEG",
+        help="the incremental mapper's bound on the initial pair's median triangulation angle; where no "
+        "pair meets it the mapper halves it twice, each failed search a pass over the pairs (COLMAP's "
+        f"init_min_tri_angle; default {INIT_ANGLE:g}); smaller is faster on footage of small baselines",
+    )
+    p.add_argument(
         "--retry-init-angle", type=float, default=RETRY_INIT_ANGLE, metavar="DEG",
         help="if the mapping registers no image (low parallax: no initial pair reaches COLMAP's 16, 8 or 4 "
         "degrees of triangulation angle), map once more with the initial pair's bound started at DEG; the "
-        f"mapper halves it twice (default {RETRY_INIT_ANGLE:g}: 4, 2, 1; 0: no retry)",
+        f"mapper halves it twice (default {RETRY_INIT_ANGLE:g}: 4, 2, 1, off where --init-angle is at most "
+        "that; 0: no retry)",
     )
     p.add_argument(
         "--retry-collapsed", type=float, default=COLLAPSED_SHARE, metavar="SHARE",
@@ -232,6 +245,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="the most rounds (adjust, re-triangulate, filter) of each of the mapper's global bundle "
         f"adjustments (COLMAP's ba_global_max_refinements, 5 there; default {GLOBAL_BA_REFINEMENTS}); "
         "fewer is faster",
+    )
+    p.add_argument(
+        "--local-ba-refinements", type=int, default=LOCAL_BA_REFINEMENTS, metavar="N",
+        help="the most rounds (adjust, merge and complete tracks, filter) of each of the mapper's local "
+        f"bundle adjustments (COLMAP's ba_local_max_refinements; default {LOCAL_BA_REFINEMENTS}); fewer is "
+        "faster",
     )
     p.add_argument(
         "--refine-tracks", type=int, default=None, metavar="ROUNDS",
@@ -406,21 +425,25 @@ def settle_options(args: argparse.Namespace) -> None:
         raise UserError(f"--keypoint-stride must be at least 1, got {args.keypoint_stride}")
     if args.min_matches < 1:
         raise UserError(f"--min-matches must be at least 1, got {args.min_matches}")
-    from ..sfm.database import COLMAP_INIT_MIN_TRI_ANGLE
-
     if not 0.0 <= args.retry_partial <= 1.0:
         raise UserError(f"--retry-partial must be a share in [0, 1], got {args.retry_partial:g}")
     if not 0.0 <= args.retry_collapsed <= 1.0:
         raise UserError(f"--retry-collapsed must be a share in [0, 1], got {args.retry_collapsed:g}")
-    if not 0.0 <= args.retry_init_angle < COLMAP_INIT_MIN_TRI_ANGLE:
+    if not 0.0 < args.init_angle < 90.0:
+        raise UserError(f"--init-angle must be between 0 and 90 degrees, got {args.init_angle:g}")
+    if args.retry_init_angle >= args.init_angle and args.retry_init_angle == RETRY_INIT_ANGLE:
+        args.retry_init_angle = 0.0  # the default retry from where the first mapping starts would repeat it
+    if not 0.0 <= args.retry_init_angle < args.init_angle:
         raise UserError(
-            f"--retry-init-angle must be at least 0 and below COLMAP's {COLMAP_INIT_MIN_TRI_ANGLE:g} "
+            f"--retry-init-angle must be at least 0 and below --init-angle's {args.init_angle:g} "
             f"degrees, got {args.retry_init_angle:g}"
         )
     if not args.ba_tolerance >= 0.0:
         raise UserError(f"--ba-tolerance must be at least 0, got {args.ba_tolerance:g}")
     if args.global_ba_refinements < 1:
         raise UserError(f"--global-ba-refinements must be at least 1, got {args.global_ba_refinements}")
+    if args.local_ba_refinements < 1:
+        raise UserError(f"--local-ba-refinements must be at least 1, got {args.local_ba_refinements}")
     if args.global_filter_error < 0:
         raise UserError(f"--global-filter-error must be at least 0, got {args.global_filter_error:g}")
     if not 0.0 < args.map_share <= 1.0:
@@ -508,6 +531,8 @@ def run(args: argparse.Namespace) -> int:
             map_share=args.map_share,
             ba_strategy=args.ba_strategy,
             ba_gauge=args.ba_gauge,
+            init_angle=args.init_angle,
+            local_ba_refinements=args.local_ba_refinements,
         )
     if args.export_hloc is not None:
         from ..sfm.hloc_io import write_hloc

@@ -32,6 +32,10 @@ COLMAP_INIT_MIN_TRI_ANGLE = 16.0
 #: COLMAP's most rounds of each global bundle adjustment of the mapper (``ba_global_max_refinements``:
 #: adjust, re-triangulate, filter, again while the model still changes).
 COLMAP_GLOBAL_BA_REFINEMENTS = 5
+#: COLMAP's most rounds of each local bundle adjustment of the mapper (``ba_local_max_refinements``:
+#: adjust the newest image's neighbourhood, merge and complete its tracks, filter, again while many
+#: observations changed).
+COLMAP_LOCAL_BA_REFINEMENTS = 2
 #: the mappers :func:`run_mapping` runs: COLMAP's incremental one, and its global one (GLOMAP, Pan et
 #: al. ECCV 2024, part of COLMAP since 3.12): rotation averaging, global positioning of cameras and
 #: points, then bundle adjustment and re-triangulation.
@@ -165,6 +169,7 @@ def mapping_options(
     fixed_intrinsics: bool = False,
     global_ba_refinements: int = COLMAP_GLOBAL_BA_REFINEMENTS,
     ba_tolerance: float = 0.0,
+    local_ba_refinements: int = COLMAP_LOCAL_BA_REFINEMENTS,
 ):
     """pycolmap's incremental-pipeline options, seeded, with one pixel error bound ``max_error`` for
     what COLMAP gives 4 px by default (its SIFT-tuned value): the two-view initialisation, the
@@ -179,7 +184,10 @@ def mapping_options(
     ``global_ba_refinements``: the most rounds of each global bundle adjustment (adjust,
     re-triangulate, filter; COLMAP repeats them while the model changes, up to 5). ``ba_tolerance``:
     the local and global bundle adjustments stop when an iteration lowers the cost by less than this
-    share of it (Ceres' function tolerance; COLMAP's 0 runs on to the gradient tolerance)."""
+    share of it (Ceres' function tolerance; COLMAP's 0 runs on to the gradient tolerance).
+    ``local_ba_refinements``: the most rounds of each local bundle adjustment after an image is
+    registered (adjust, merge and complete tracks, filter; COLMAP repeats while many observations
+    changed, up to 2)."""
     pycolmap = import_pycolmap()
     options = pycolmap.IncrementalPipelineOptions()
     options.random_seed = 0
@@ -196,6 +204,9 @@ def mapping_options(
     if int(global_ba_refinements) < 1:
         raise ValueError(f"global_ba_refinements must be at least 1, got {global_ba_refinements}")
     options.ba_global_max_refinements = int(global_ba_refinements)
+    if int(local_ba_refinements) < 1:
+        raise ValueError(f"local_ba_refinements must be at least 1, got {local_ba_refinements}")
+    options.ba_local_max_refinements = int(local_ba_refinements)
     if not ba_tolerance >= 0.0:
         raise ValueError(f"ba_tolerance must be at least 0, got {ba_tolerance}")
     options.ba_global_function_tolerance = options.ba_local_function_tolerance = float(ba_tolerance)
@@ -329,18 +340,19 @@ def run_mapping(
     map_share: float | None = None,
     ba_strategy: str = "lm",
     ba_gauge: str = "two-cameras",
+    local_ba_refinements: int = COLMAP_LOCAL_BA_REFINEMENTS,
 ) -> ReconstructionSummary:
     """Incremental or global mapping (``mapper``, one of :data:`MAPPERS`); models are written to
     ``output_dir/0``, ``1``, ... (largest first).
 
     ``min_model_size`` defaults to ``min(10, number of images)`` so that small scenes still count.
     ``num_threads``: COLMAP's threads (-1: all). ``max_error``, ``global_ba_growth``,
-    ``init_min_tri_angle``, ``fixed_intrinsics``, ``global_ba_refinements``, ``ba_tolerance``: see
-    :func:`mapping_options` (the tolerance also holds for the release's adjustment, with ``ba_strategy``
-    and ``ba_gauge``: :func:`~affineformer.sfm.refine.bundle_adjust`'s). ``release_intrinsics``:
-    map with the database's intrinsics fixed (without EXIF, COLMAP's prior focal length, 1.2 x the
-    larger image side), then give every model one bundle adjustment with them free
-    (``reconstruct --map-prior-intrinsics``): a focal length estimated while few views are registered
+    ``init_min_tri_angle``, ``fixed_intrinsics``, ``global_ba_refinements``, ``ba_tolerance``,
+    ``local_ba_refinements``: see :func:`mapping_options` (the tolerance also holds for the release's
+    adjustment, with ``ba_strategy`` and ``ba_gauge``: :func:`~affineformer.sfm.refine.bundle_adjust`'s).
+    ``release_intrinsics``: map with the database's intrinsics fixed (without EXIF, COLMAP's prior
+    focal length, 1.2 x the larger image side), then give every model one bundle adjustment with them
+    free (``reconstruct --map-prior-intrinsics``): a focal length estimated while few views are registered
     can drift far on footage of small rotation, and the model built on it does not recover.
 
     ``mapper="global"``: :func:`global_options` (``tracks_per_view``, ``fixed_intrinsics``,
@@ -371,7 +383,7 @@ def run_mapping(
         options = global_options(fixed, tracks_per_view, max_error, focal, global_filter_error)
     else:
         options = mapping_options(max_error, global_ba_growth, init_min_tri_angle, fixed,
-                                  global_ba_refinements, ba_tolerance)
+                                  global_ba_refinements, ba_tolerance, local_ba_refinements)
     options.min_model_size = int(min_model_size or max(2, min(10, num_images)))
     options.num_threads = int(num_threads)
 

@@ -150,6 +150,8 @@ def reconstruct_from_cache(
     map_share: float | None = None,
     ba_strategy: str = "lm",
     ba_gauge: str = "two-cameras",
+    init_angle: float | None = None,
+    local_ba_refinements: int | None = None,
 ) -> tuple[MergedMatches, int, ReconstructionSummary]:
     """Merge the cached pairs with at least ``min_matches`` matches of confidence ``min_confidence``
     or more, write and verify the database, map.
@@ -188,7 +190,11 @@ def reconstruct_from_cache(
     random share of the tracks and then triangulates all of them into its poses
     (:func:`~affineformer.sfm.database.run_mapping`; None: every track). ``ba_strategy``, ``ba_gauge``:
     those of the bundle adjustment that frees the prior intrinsics (``prior_intrinsics``, the collapse
-    retry; :func:`~affineformer.sfm.refine.bundle_adjust`).
+    retry; :func:`~affineformer.sfm.refine.bundle_adjust`). ``init_angle``: the first incremental
+    mapping's bound on the initial pair's triangulation angle (None: COLMAP's 16 degrees; the mapper
+    halves it twice where no pair meets it, each failed search costing a pass over the pairs).
+    ``local_ba_refinements``: the most rounds of the mapper's local bundle adjustments (None: COLMAP's
+    2; :func:`~affineformer.sfm.database.mapping_options`).
 
     Returns:
         (MergedMatches, number of verified pairs, ReconstructionSummary).
@@ -196,6 +202,8 @@ def reconstruct_from_cache(
     from .database import (  # imports pycolmap
         COLMAP_GLOBAL_BA_GROWTH,
         COLMAP_GLOBAL_BA_REFINEMENTS,
+        COLMAP_INIT_MIN_TRI_ANGLE,
+        COLMAP_LOCAL_BA_REFINEMENTS,
         run_mapping,
         verify_matches,
         write_database,
@@ -238,12 +246,16 @@ def reconstruct_from_cache(
             global_ba_growth=growth, fixed_intrinsics=camera_params is not None, global_ba_refinements=rounds,
             ba_tolerance=ba_tolerance, tracks_per_view=tracks_per_view,
             global_filter_error=global_filter_error, map_share=map_share, ba_strategy=ba_strategy,
-            ba_gauge=ba_gauge, **options,
+            ba_gauge=ba_gauge, local_ba_refinements=local_rounds, **options,
         )
 
-    summary = map_into(sparse, release_intrinsics=prior_intrinsics, mapper=mapper)
+    local_rounds = COLMAP_LOCAL_BA_REFINEMENTS if local_ba_refinements is None else local_ba_refinements
+    first_angle = COLMAP_INIT_MIN_TRI_ANGLE if init_angle is None else float(init_angle)
+    summary = map_into(sparse, release_intrinsics=prior_intrinsics, mapper=mapper,
+                       init_min_tri_angle=first_angle)
     clock.lap("mapping")
-    if summary.num_registered == 0 and retry_init_angle is not None and mapper == "incremental":
+    if (summary.num_registered == 0 and retry_init_angle is not None and mapper == "incremental"
+            and retry_init_angle < first_angle):  # from the same angle it would repeat the mapping
         logger.info("the mapping registered nothing: again from a %g degree initial bound", retry_init_angle)
         summary = map_into(sparse, init_min_tri_angle=retry_init_angle, release_intrinsics=prior_intrinsics)
         clock.lap("mapping_retry")
