@@ -75,8 +75,8 @@ import pycolmap
 db, images, out, threads = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
 settings = json.loads(sys.argv[5])
 o = d.mapping_options(r.MAX_ERROR, settings.get("growth", r.GLOBAL_BA_GROWTH),
-                      settings.get("init_angle", 16.0), False, r.GLOBAL_BA_REFINEMENTS, r.BA_TOLERANCE)
-if "local_refinements" in settings: o.ba_local_max_refinements = int(settings["local_refinements"])
+                      settings.get("init_angle", r.INIT_ANGLE), False, r.GLOBAL_BA_REFINEMENTS,
+                      r.BA_TOLERANCE, int(settings.get("local_refinements", r.LOCAL_BA_REFINEMENTS)))
 if "local_images" in settings: o.mapper.ba_local_num_images = int(settings["local_images"])
 if "local_iterations" in settings: o.ba_local_max_num_iterations = int(settings["local_iterations"])
 if "global_iterations" in settings: o.ba_global_max_num_iterations = int(settings["global_iterations"])

@@ -280,3 +280,29 @@ def test_runs_on_disjoint_sequences_pool_into_one_result(tmp_path, capsys):
     assert main(["eval", "sfm", "--pool", str(tmp_path / "missing")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 3 and all(line.startswith("error: ") for line in err)
+
+
+def test_mapping_probe_reads_the_stages_off_colmaps_log(load_script):
+    """scripts/probe_mapping.py: the initial pair's search runs from its first "Finding" line to the
+    registration of the pair, each global adjustment from its line to the next one; bad settings are
+    refused."""
+    probe = load_script("probe_mapping")
+    lines = [
+        "I20261224 10:00:00.000000 1 incremental_pipeline.cc:465] Finding good initial image pair",
+        "I20261224 10:00:02.500000 1 incremental_pipeline.cc:429] => Relaxing the constraints.",
+        "I20261224 10:00:02.600000 1 incremental_pipeline.cc:465] Finding good initial image pair",
+        "I20261224 10:00:05.000000 1 incremental_pipeline.cc:492] Registering initial image pair #7 and #3",
+        "I20261224 10:00:05.100000 1 incremental_pipeline.cc:510] Global bundle adjustment",
+        "I20261224 10:00:06.100000 1 incremental_pipeline.cc:620] Registering image #4 (num_reg_frames=2)",
+        "not a log line",
+        "I20261224 10:00:07.000000 1 pipeline.cc:88] Retriangulation and Global bundle adjustment",
+        "I20261224 10:00:10.000000 1 incremental_pipeline.cc:826] Keeping successful reconstruction",
+    ]
+    got = probe.log_seconds(lines)
+    assert got["init_search"] == pytest.approx(5.0) and got["total"] == pytest.approx(10.0)
+    assert got["global_ba"] == pytest.approx(1.0 + 3.0) and got["global_ba_count"] == 2
+    assert probe.parse_variant("a:init_angle=4,local_refinements=1") == (
+        "a", {"init_angle": 4.0, "local_refinements": 1.0})
+    assert probe.parse_variant("plain") == ("plain", {})
+    with pytest.raises(SystemExit):
+        probe.parse_variant("b:angle=4")

@@ -165,8 +165,9 @@ def reconstruct_from_cache(
     pixel error bound in both (:func:`~affineformer.sfm.database.mapping_options`). ``global_ba_growth``:
     the mapper's growth factor between global bundle adjustments (None: COLMAP's). ``retry_init_angle``:
     if the mapping registers nothing, map once more with the initial pair's triangulation-angle bound
-    started at this many degrees instead of COLMAP's 16 (the mapper halves it twice; for footage of
-    low parallax, where no pair reaches COLMAP's last 4 degrees; None: no retry). ``timings``: if
+    started at this many degrees instead of ``init_angle`` (the mapper halves it twice; for footage of
+    low parallax, where no pair reaches COLMAP's last 4 degrees; None, or not below ``init_angle``:
+    no retry). ``timings``: if
     given, receives the seconds of each stage (``merge``, ``database``, ``verification``, ``mapping``,
     ``mapping_retry`` when it ran). ``camera_params``: known SIMPLE_RADIAL ``(f, cx, cy, k)`` of every
     camera, kept fixed in the mapping (:func:`~affineformer.sfm.database.write_database`).
