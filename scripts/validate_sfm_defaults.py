@@ -152,16 +152,16 @@ def after_matching() -> set[str]:
 #: reconstruct options that act after matching: a run differing from another only in these can
 #: reuse its match cache.
 AFTER_MATCHING = after_matching()
-#: reconstruct options that act after mapping (on the mapped model: the track refinement and
-#: extension): with ``--share-mapping`` a run differing from the defaults only in these refines a copy
-#: of one unrefined model of the defaults' options (COLMAP maps on one thread here, so the same
-#: matches map to the same model) instead of mapping again.
-AFTER_MAPPING = {"--refine-tracks", "--extend-tracks", "--no-extend-tracks", "--extend-views",
-                 "--refine-passes", "--ba-gauge", "--ba-strategy", "--final-max-error", "--final-passes",
-                 "--final-robust"}
 #: reconstruct options that act on the final model alone: with ``--from-final`` a run differing from the
 #: defaults only in these applies them to a copy of the model of an earlier run made with FINAL_OFF.
 AFTER_REFINEMENT = {"--final-max-error", "--final-passes", "--final-robust"}
+#: reconstruct options that act after mapping (on the mapped model: the track refinement and
+#: extension, the solver of the adjustments after the mapping, the final stages): with
+#: ``--share-mapping`` a run differing from the defaults only in these refines a copy of one unrefined
+#: model of the defaults' options (COLMAP maps on one thread here, so the same matches map to the same
+#: model) instead of mapping again.
+AFTER_MAPPING = {"--refine-tracks", "--extend-tracks", "--no-extend-tracks", "--extend-views",
+                 "--refine-passes", "--ba-gauge", "--ba-strategy"} | AFTER_REFINEMENT
 #: the reconstruct options of a ``--from-final`` source run: the defaults without their final stages
 #: (round 16 made them defaults), so that the defaults and every candidate apply their own to one model
 FINAL_OFF = ["--final-robust", "off", "--final-max-error", "0"]

@@ -238,6 +238,8 @@ def reconstruct_from_cache(
     clock.lap("verification")
     growth = COLMAP_GLOBAL_BA_GROWTH if global_ba_growth is None else global_ba_growth
     rounds = COLMAP_GLOBAL_BA_REFINEMENTS if global_ba_refinements is None else global_ba_refinements
+    local_rounds = COLMAP_LOCAL_BA_REFINEMENTS if local_ba_refinements is None else local_ba_refinements
+    first_angle = COLMAP_INIT_MIN_TRI_ANGLE if init_angle is None else float(init_angle)
     sparse = output_dir / "sparse"
 
     def map_into(folder: Path, **options) -> ReconstructionSummary:
@@ -250,8 +252,6 @@ def reconstruct_from_cache(
             ba_gauge=ba_gauge, local_ba_refinements=local_rounds, **options,
         )
 
-    local_rounds = COLMAP_LOCAL_BA_REFINEMENTS if local_ba_refinements is None else local_ba_refinements
-    first_angle = COLMAP_INIT_MIN_TRI_ANGLE if init_angle is None else float(init_angle)
     summary = map_into(sparse, release_intrinsics=prior_intrinsics, mapper=mapper,
                        init_min_tri_angle=first_angle)
     clock.lap("mapping")
