@@ -183,6 +183,36 @@ def test_reconstruct_bad_input(tmp_path, capsys):
     assert_one_line_error(capsys, "not matched yet")
 
 
+def test_reconstruct_matches_in_two_processes_as_in_one(tmp_path, capsys):
+    """``--jobs 2``: two worker processes with the real network cache the same matches to the bit as
+    one process, and the summary line says how they ran."""
+    imgs = tmp_path / "imgs"
+    imgs.mkdir()
+    base = texture(96, 128, 5)
+    for k in range(4):
+        shift = np.array([[1.0, 0, 3.0 * k], [0, 1.0, 2.0 * k]])
+        cv2.imwrite(str(imgs / f"v{k}.png"), cv2.warpAffine(base, shift, (128, 96)))
+    runs = {}
+    for jobs in ("1", "2"):
+        out = tmp_path / f"out{jobs}"
+        argv = ["reconstruct", str(imgs), str(out), *FAST, "--quiet", "--shard", "0/1", "--jobs", jobs]
+        assert main(argv) == 0
+        line = capsys.readouterr().out.splitlines()[0]
+        assert "matched 6 pair(s), 0 already cached" in line
+        assert ("in 2 processes of" in line) == (jobs == "2")
+        runs[jobs] = sorted((out / "matches").glob("*.npz"))
+    assert [f.name for f in runs["1"]] == [f.name for f in runs["2"]] and len(runs["1"]) == 6
+    total = 0
+    for f, g in zip(runs["1"], runs["2"], strict=True):
+        with np.load(f) as a, np.load(g) as b:
+            for k in ("keypoints0", "keypoints1", "confidence"):
+                np.testing.assert_array_equal(a[k], b[k])
+            total += len(a["confidence"])
+    assert total > 100  # random weights at threshold 0: matches to compare
+    assert main(["reconstruct", str(imgs), str(tmp_path / "o"), "--jobs", "-1"]) == 2
+    assert_one_line_error(capsys, "--jobs must be at least 0")
+
+
 def test_reconstruct_shards_resume_and_database(tmp_path, capsys):
     from affineformer.sfm.database import import_pycolmap
 

@@ -18,7 +18,7 @@ from affineformer.sfm.database import (
     write_database,
 )
 from affineformer.sfm.merge import coarse_lattice, one_to_one, quantize_keypoints, stride_subsample
-from affineformer.sfm.pipeline import load_all, match_pairs, reconstruct_from_cache
+from affineformer.sfm.pipeline import cache_path, load_all, match_pairs, reconstruct_from_cache
 
 # ----------------------------------------------------------------------------------------------
 # A tiny renderer: a textured box seen by pinhole cameras (convex, so no face hides another).
@@ -273,6 +273,63 @@ def test_stride_subsample_thins_a_pair_off_the_grid_by_the_nearest_node():
 
 # ----------------------------------------------------------------------------------------------
 # Cache and COLMAP database
+
+
+def fake_match(a: str, b: str):
+    """A deterministic, picklable stand-in for the network's output (worker processes import it)."""
+    k = float(len(a) + 2 * len(b))
+    conf = np.linspace(0, 1, 3, dtype=np.float32)
+    return np.full((3, 2), k, np.float32), np.full((3, 2), k + 1, np.float32), conf
+
+
+class FailsOn:
+    """Picklable match function that fails, as an unreadable image does, on pairs with ``bad``."""
+
+    def __init__(self, bad: str) -> None:
+        self.bad = bad
+
+    def __call__(self, a: str, b: str):
+        if self.bad in (a, b):
+            raise UserError(f"cannot read image {self.bad}")
+        return fake_match(a, b)
+
+
+def test_contiguous_chunks_cover_the_items_in_order():
+    from affineformer.sfm.pipeline import contiguous_chunks
+
+    assert contiguous_chunks(list(range(7)), 3) == [[0, 1, 2], [3, 4], [5, 6]]
+    assert contiguous_chunks(list(range(4)), 2) == [[0, 1], [2, 3]]
+    assert contiguous_chunks(["a", "b"], 3) == [["a"], ["b"], []]
+
+
+def test_matching_processes_cache_what_one_process_caches(tmp_path):
+    names = [f"im{k}.png" for k in range(5)]
+    pairs = [(a, b) for i, a in enumerate(names) for b in names[i + 1:i + 3]]  # 7 pairs
+    assert match_pairs(pairs, fake_match, tmp_path / "one", "s", progress=False) == (7, 0)
+    assert match_pairs(pairs, fake_match, tmp_path / "two", "s", progress=False, jobs=2) == (7, 0)
+    one, two = sorted((tmp_path / "one").glob("*.npz")), sorted((tmp_path / "two").glob("*.npz"))
+    assert [f.name for f in one] == [f.name for f in two] and len(one) == 7
+    for f, g in zip(one, two, strict=True):
+        with np.load(f) as a, np.load(g) as b:
+            for k in a.files:
+                np.testing.assert_array_equal(a[k], b[k])
+    # a rerun finds them all cached and starts no process
+    assert match_pairs(pairs, FailsOn("im0.png"), tmp_path / "two", "s", progress=False, jobs=2) == (0, 7)
+
+
+def test_a_failing_matching_process_stops_the_run_with_its_reason(tmp_path):
+    names = [f"im{k}.png" for k in range(5)]
+    pairs = [(a, b) for i, a in enumerate(names) for b in names[i + 1:]]  # 10 pairs; im4 only in the last
+    with pytest.raises(UserError, match="^matching failed: cannot read image im4.png$"):
+        match_pairs(pairs, FailsOn("im4.png"), tmp_path, "s", progress=False, jobs=2)
+    cached = [p for p in pairs if cache_path(tmp_path, p, "s").is_file()]
+    assert ("im3.png", "im4.png") not in cached and not list(tmp_path.glob(".*"))  # complete files only
+    for p in cached:
+        with np.load(cache_path(tmp_path, p, "s")) as z:
+            np.testing.assert_array_equal(z["keypoints0"], fake_match(*p)[0])
+    # the rerun with the image fixed resumes: only the pairs not cached are matched
+    resumed = match_pairs(pairs, fake_match, tmp_path, "s", progress=False, jobs=2)
+    assert resumed == (10 - len(cached), len(cached))
 
 
 def test_cache_resume_and_missing(tmp_path):

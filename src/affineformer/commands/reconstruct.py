@@ -78,6 +78,14 @@ FINAL_ROBUST: tuple[str, float] | tuple[()] = ("cauchy", 0.25)
 #: tolerance; 0: COLMAP's, which runs on to the gradient tolerance or 100 iterations): 1e-6, Ceres' own
 #: default (docs/design.md "SfM defaults", round 17's second try, with ``GLOBAL_BA_REFINEMENTS`` 1).
 BA_TOLERANCE = 1e-6
+#: Matching processes where ``--jobs`` is left at 0 on a CPU (torch backend): on 2 cores, two processes
+#: of one thread match 1.35x the pairs per second of one process of two threads (measured on the
+#: benchmark street's pairs, 2026-12-24; the same matches to the bit), as each process keeps both of
+#: its pairs' images' features and no thread waits on the other within an operation.
+MATCH_JOBS = 2
+#: ...and only with at least this many pairs per process to match (a process costs a few seconds to
+#: start and load the model).
+MIN_PAIRS_PER_JOB = 8
 #: the trust-region strategy (``sfm.refine.STRATEGIES``) and the gauge (``sfm.refine.GAUGES``) of the
 #: bundle adjustments after the mapping (the track refinement's and extension's, the final stages', the
 #: release of prior intrinsics; the mapper's own stay COLMAP's): the dogleg with nothing held, where
@@ -206,6 +214,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_matcher_arguments(
         p, MIN_CONFIDENCE, ", chosen on validation sequences, docs/design.md 'SfM defaults'; applied to the "
         "cached matches",
+    )
+    p.add_argument(
+        "--jobs", type=int, default=0, metavar="N",
+        help="match the pairs in N processes, each with its share of the torch threads (default 0: "
+        f"{MATCH_JOBS} on a CPU with the torch backend when at least {MIN_PAIRS_PER_JOB} pairs per process "
+        "are to be matched, else 1; the same matches as one process)",
     )
     p.add_argument(
         "--colmap-threads", type=int, default=-1, metavar="N",
@@ -452,11 +466,14 @@ def settle_options(args: argparse.Namespace) -> None:
         raise UserError("--map-share applies to the incremental mapper; the global one has --tracks-per-view")
     if args.tracks_per_view < 0:
         raise UserError(f"--tracks-per-view must be at least 0, got {args.tracks_per_view}")
+    if args.jobs < 0:
+        raise UserError(f"--jobs must be at least 0 (0: automatic), got {args.jobs}")
     if not args.global_ba_growth > 1.0:
         raise UserError(f"--global-ba-growth must be above 1, got {args.global_ba_growth}")
 
 
 def run(args: argparse.Namespace) -> int:
+    import json
     import sys
     from pathlib import Path
 
@@ -483,11 +500,16 @@ def run(args: argparse.Namespace) -> int:
         todo = shard_pairs(pairs, *parse_shard(args.shard)) if args.shard else pairs
         match_fn = PairMatcher(args, images)
         clock = StageClock(timings)
-        new, cached = match_pairs(todo, match_fn, cache, settings, progress=not args.quiet)
+        jobs, threads = matching_jobs(args, cache, settings, todo)
+        new, cached = match_pairs(todo, match_fn, cache, settings, progress=not args.quiet, jobs=jobs,
+                                  threads=threads)
         clock.lap("matching")
         where = f"shard {args.shard}: " if args.shard else ""
-        m = match_fn.matcher  # None when every pair came from the cache
+        m = match_fn.matcher  # None when every pair came from the cache or the workers matched them
         how = "" if m is None else f" on {m.device.type} ({m.precision})"
+        if jobs > 1 and new:
+            how = (f" on {matcher_device(args)} ({json.loads(settings)['precision']}) in {jobs} processes of "
+                   f"{threads} thread{'s' if threads > 1 else ''}")
         counts = f"{new} pair(s), {cached} already cached ({len(todo)} of {len(pairs)} pairs)"
         rate = f", {new / timings['matching']:.2f} pairs/s" if new else ""
         print(f"{where}matched {counts}{how} in {timings['matching']:.1f} s{rate}")
@@ -745,6 +767,30 @@ def matcher_settings(args: argparse.Namespace) -> str:
     precision = resolve_precision(args.precision, resolve_device(args.device))
     values |= {"weights": weights, "precision": precision}
     return json.dumps(values, sort_keys=True)
+
+
+def matcher_device(args: argparse.Namespace) -> str:
+    """The device type ``--device`` resolves to ("cpu", "cuda", ...)."""
+    from ..runtime import resolve_device
+
+    return resolve_device(args.device).type
+
+
+def matching_jobs(args: argparse.Namespace, cache, settings: str, todo) -> tuple[int, int]:
+    """``(processes, torch threads each)`` for matching ``todo``: ``--jobs`` where given, else
+    :data:`MATCH_JOBS` on a CPU with the torch backend when at least :data:`MIN_PAIRS_PER_JOB` uncached
+    pairs per process remain, else one process with this process's threads."""
+    import torch
+
+    from ..sfm.pipeline import cache_path
+
+    jobs = args.jobs
+    if jobs == 0:
+        jobs = 1
+        if args.backend == "torch" and matcher_device(args) == "cpu" and torch.get_num_threads() > 1:
+            n = sum(not cache_path(cache, p, settings).is_file() for p in todo)
+            jobs = MATCH_JOBS if n >= MATCH_JOBS * MIN_PAIRS_PER_JOB else 1
+    return jobs, max(1, torch.get_num_threads() // jobs)
 
 
 class PairMatcher:

@@ -84,17 +84,112 @@ def match_pairs(
     cache_dir: str | Path,
     settings: str,
     progress: bool = True,
+    jobs: int = 1,
+    threads: int | None = None,
 ) -> tuple[int, int]:
-    """Match every pair not yet cached; returns ``(newly matched, already cached)``."""
-    from tqdm import tqdm
+    """Match every pair not yet cached; returns ``(newly matched, already cached)``.
 
+    ``jobs`` > 1 (and at least that many pairs to match): that many worker processes, each matching a
+    contiguous run of the pairs with ``threads`` torch threads (default: this process's threads over
+    ``jobs``, at least 1) and writing its cache files itself (:func:`match_in_processes`).
+    ``match_fn`` must then be picklable (a module-level function or an object such as
+    ``reconstruct``'s ``PairMatcher``); a pair's matches do not depend on which process computed them.
+    """
     cache_dir = Path(cache_dir)
     cache_dir.mkdir(parents=True, exist_ok=True)
     todo = [p for p in pairs if load_pair(cache_path(cache_dir, p, settings), p, settings) is None]
+    if jobs > 1 and len(todo) >= jobs:
+        match_in_processes(todo, match_fn, cache_dir, settings, jobs, threads, progress)
+        return len(todo), len(pairs) - len(todo)
+    from tqdm import tqdm
+
     for pair in tqdm(todo, desc="matching", unit="pair", disable=not progress or not todo):
         kp0, kp1, conf = match_fn(*pair)
         save_pair(cache_path(cache_dir, pair, settings), pair, settings, kp0, kp1, conf)
     return len(todo), len(pairs) - len(todo)
+
+
+def contiguous_chunks(items: Sequence, n: int) -> list[list]:
+    """``items`` cut into ``n`` runs of consecutive items whose lengths differ by at most one (the
+    longer ones first); with ``sequential`` pairs a run shares most of its images, whose backbone
+    features a worker then computes once."""
+    size, extra = divmod(len(items), n)
+    out, start = [], 0
+    for k in range(n):
+        stop = start + size + (1 if k < extra else 0)
+        out.append(list(items[start:stop]))
+        start = stop
+    return out
+
+
+def _match_worker(match_fn: MatchFn, pairs: list[Pair], cache_dir: Path, settings: str, threads: int,
+                  queue) -> None:
+    """One worker of :func:`match_in_processes`: match and cache ``pairs``, reporting each pair done
+    (``("done", None)``), a failure (``("error", one line)``), and its end (``("exit", None)``)."""
+    import torch
+
+    torch.set_num_threads(threads)
+    try:
+        for pair in pairs:
+            kp0, kp1, conf = match_fn(*pair)
+            save_pair(cache_path(cache_dir, pair, settings), pair, settings, kp0, kp1, conf)
+            queue.put(("done", None))
+    except UserError as exc:
+        queue.put(("error", str(exc)))
+    except Exception as exc:  # the parent reports it as one line and stops
+        queue.put(("error", f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"))
+    finally:
+        queue.put(("exit", None))
+
+
+def match_in_processes(
+    todo: Sequence[Pair], match_fn: MatchFn, cache_dir: Path, settings: str, jobs: int,
+    threads: int | None = None, progress: bool = True,
+) -> None:
+    """Match ``todo`` in ``jobs`` spawned processes (:func:`contiguous_chunks` of it, ``threads`` torch
+    threads each) with one progress bar here. On two CPU cores two processes of one thread match
+    about 1.35x the pairs per second of one process of two (README "SfM benchmark" gives the command
+    that measures it), with the same matches to the bit: a pair's computation does not depend on the
+    thread count. A worker's failure stops the others and raises :class:`UserError` with its reason;
+    the pairs cached until then stay cached (each file is written atomically), so a rerun resumes."""
+    import multiprocessing as mp
+    import queue as queues
+
+    import torch
+    from tqdm import tqdm
+
+    threads = max(1, torch.get_num_threads() // jobs) if threads is None else int(threads)
+    ctx = mp.get_context("spawn")  # no fork of a process whose torch thread pools already run
+    messages = ctx.Queue()
+    procs = [ctx.Process(target=_match_worker, args=(match_fn, chunk, cache_dir, settings, threads, messages),
+                         daemon=True) for chunk in contiguous_chunks(todo, jobs)]
+    error, running = None, len(procs)
+    with tqdm(total=len(todo), desc=f"matching ({jobs} processes)", unit="pair", disable=not progress) as bar:
+        try:
+            for proc in procs:
+                proc.start()
+            while running and error is None:
+                try:
+                    kind, text = messages.get(timeout=1.0)
+                except queues.Empty:
+                    dead = [p for p in procs if p.exitcode not in (None, 0)]
+                    if dead and messages.empty():
+                        error = f"a matching process ended with exit code {dead[0].exitcode}"
+                    continue
+                if kind == "done":
+                    bar.update(1)
+                elif kind == "error":
+                    error = text
+                else:
+                    running -= 1
+        finally:
+            for proc in procs:
+                if error is not None and proc.is_alive():
+                    proc.terminate()
+                proc.join()
+            messages.close()
+    if error is not None:
+        raise UserError(f"matching failed: {error}")
 
 
 def load_all(pairs: Iterable[Pair], cache_dir: str | Path, settings: str) -> list[PairMatches]:
