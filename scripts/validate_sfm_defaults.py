@@ -134,6 +134,12 @@ ROUNDS: dict[int, dict[str, tuple[list[str], str]]] = {
         "init-angle-4-local-ba-refinements-1": (
             ["--init-angle", "4", "--local-ba-refinements", "1"], "speed"),
     },
+    25: {  # the mapping on a third of the tracks again, after round 23 made the refinement stage cheaper,
+        # alone and with the initial pair's search from 4 degrees; both set --map-share: at most one is
+        # adopted (the higher AUC@5; ties: the first)
+        "map-share-0.33": (["--map-share", "0.33"], "speed"),
+        "map-share-0.33-init-angle-4": (["--map-share", "0.33", "--init-angle", "4"], "speed"),
+    },
 }
 
 
