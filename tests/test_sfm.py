@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import cv2  # noqa: F401  (imported before pycolmap, see affineformer.sfm.database.import_pycolmap)
@@ -292,6 +293,21 @@ class FailsOn:
         if self.bad in (a, b):
             raise UserError(f"cannot read image {self.bad}")
         return fake_match(a, b)
+
+
+class DiesOn(FailsOn):
+    """Picklable match function whose process dies (as one killed for memory does) on pairs with ``bad``."""
+
+    def __call__(self, a: str, b: str):
+        if self.bad in (a, b):
+            os._exit(3)
+        return fake_match(a, b)
+
+
+def test_a_matching_process_that_dies_ends_the_run_with_one_line(tmp_path):
+    pairs = [("a.png", "b.png"), ("b.png", "c.png"), ("c.png", "d.png"), ("d.png", "e.png")]
+    with pytest.raises(UserError, match="^matching failed: a matching process ended with exit code 3$"):
+        match_pairs(pairs, DiesOn("e.png"), tmp_path, "s", progress=False, jobs=2)
 
 
 def test_contiguous_chunks_cover_the_items_in_order():

@@ -148,9 +148,10 @@ def match_in_processes(
 ) -> None:
     """Match ``todo`` in ``jobs`` spawned processes (:func:`contiguous_chunks` of it, ``threads`` torch
     threads each) with one progress bar here. On two CPU cores two processes of one thread match
-    about 1.35x the pairs per second of one process of two (README "SfM benchmark" gives the command
-    that measures it), with the same matches to the bit: a pair's computation does not depend on the
-    thread count. A worker's failure stops the others and raises :class:`UserError` with its reason;
+    x1.12 the pairs per second of one process of two, their start included
+    (``benchmarks/match_processes.py``, docs/design.md "Matching in processes"), with the same matches
+    to the bit: a pair's computation does not depend on the thread count. A worker's failure (an
+    exception, or a process that dies) stops the others and raises :class:`UserError` with its reason;
     the pairs cached until then stay cached (each file is written atomically), so a rerun resumes."""
     import multiprocessing as mp
     import queue as queues
@@ -182,9 +183,9 @@ def match_in_processes(
                     error = text
                 else:
                     running -= 1
-        finally:
+        finally:  # after a failure, or an interruption here (running > 0), the others stop too
             for proc in procs:
-                if error is not None and proc.is_alive():
+                if (error is not None or running) and proc.is_alive():
                     proc.terminate()
                 proc.join()
             messages.close()
