@@ -79,9 +79,9 @@ FINAL_ROBUST: tuple[str, float] | tuple[()] = ("cauchy", 0.25)
 #: default (docs/design.md "SfM defaults", round 17's second try, with ``GLOBAL_BA_REFINEMENTS`` 1).
 BA_TOLERANCE = 1e-6
 #: Matching processes where ``--jobs`` is left at 0 on a CPU (torch backend): on 2 cores, two processes
-#: of one thread match 1.35x the pairs per second of one process of two threads (measured on the
-#: benchmark street's pairs, 2026-12-24; the same matches to the bit), as each process keeps both of
-#: its pairs' images' features and no thread waits on the other within an operation.
+#: of one thread match x1.12 the pairs per second of one process of two threads, their start included
+#: (``benchmarks/match_processes.py``, 2026-12-24; the same matches to the bit): no thread waits on the
+#: other within an operation of a pair's small tensors (docs/design.md "Matching in processes").
 MATCH_JOBS = 2
 #: ...and only with at least this many pairs per process to match (a process costs a few seconds to
 #: start and load the model).
