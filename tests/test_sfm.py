@@ -335,7 +335,7 @@ def test_matching_processes_cache_what_one_process_caches(tmp_path):
 
 def test_a_failing_matching_process_stops_the_run_with_its_reason(tmp_path):
     names = [f"im{k}.png" for k in range(5)]
-    pairs = [(a, b) for i, a in enumerate(names) for b in names[i + 1:]]  # 10 pairs; im4 only in the last
+    pairs = [(a, b) for i, a in enumerate(names) for b in names[i + 1:]]  # 10 pairs, 4 of them with im4
     with pytest.raises(UserError, match="^matching failed: cannot read image im4.png$"):
         match_pairs(pairs, FailsOn("im4.png"), tmp_path, "s", progress=False, jobs=2)
     cached = [p for p in pairs if cache_path(tmp_path, p, "s").is_file()]
