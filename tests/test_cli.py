@@ -183,15 +183,21 @@ def test_reconstruct_bad_input(tmp_path, capsys):
     assert_one_line_error(capsys, "not matched yet")
 
 
+def shifted_views(folder, n: int, seed: int, step_x: float):
+    """``n`` views ``v0.png``... of one 96x128 texture, view k shifted by ``(step_x k, 2 k)`` pixels, in a
+    new ``folder``, which is returned."""
+    folder.mkdir()
+    base = texture(96, 128, seed)
+    for k in range(n):
+        shift = np.array([[1.0, 0, step_x * k], [0, 1.0, 2.0 * k]])
+        cv2.imwrite(str(folder / f"v{k}.png"), cv2.warpAffine(base, shift, (128, 96)))
+    return folder
+
+
 def test_reconstruct_matches_in_two_processes_as_in_one(tmp_path, capsys):
     """``--jobs 2``: two worker processes with the real network cache the same matches to the bit as
     one process, and the summary line says how they ran."""
-    imgs = tmp_path / "imgs"
-    imgs.mkdir()
-    base = texture(96, 128, 5)
-    for k in range(4):
-        shift = np.array([[1.0, 0, 3.0 * k], [0, 1.0, 2.0 * k]])
-        cv2.imwrite(str(imgs / f"v{k}.png"), cv2.warpAffine(base, shift, (128, 96)))
+    imgs = shifted_views(tmp_path / "imgs", 4, seed=5, step_x=3.0)
     runs = {}
     for jobs in ("1", "2"):
         out = tmp_path / f"out{jobs}"
@@ -216,12 +222,7 @@ def test_reconstruct_matches_in_two_processes_as_in_one(tmp_path, capsys):
 def test_reconstruct_shards_resume_and_database(tmp_path, capsys):
     from affineformer.sfm.database import import_pycolmap
 
-    imgs = tmp_path / "imgs"
-    imgs.mkdir()
-    base = texture(96, 128, 3)
-    for k in range(3):
-        shift = np.array([[1.0, 0, 4.0 * k], [0, 1.0, 2.0 * k]])
-        cv2.imwrite(str(imgs / f"v{k}.png"), cv2.warpAffine(base, shift, (128, 96)))
+    imgs = shifted_views(tmp_path / "imgs", 3, seed=3, step_x=4.0)
     out = tmp_path / "out"
     # random weights give uncalibrated low scores: no confidence floor (reconstruct's default is 0.8)
     common = [

@@ -331,6 +331,15 @@ def test_matching_processes_cache_what_one_process_caches(tmp_path):
                 np.testing.assert_array_equal(a[k], b[k])
     # a rerun finds them all cached and starts no process
     assert match_pairs(pairs, FailsOn("im0.png"), tmp_path / "two", "s", progress=False, jobs=2) == (0, 7)
+    # fewer than min_per_job pairs per process: matched here, by a function no worker could unpickle
+    calls = []
+
+    def here(a, b):
+        calls.append((a, b))
+        return fake_match(a, b)
+
+    assert match_pairs(pairs, here, tmp_path / "three", "s", progress=False, jobs=2, min_per_job=4) == (7, 0)
+    assert calls == pairs
 
 
 def test_a_failing_matching_process_stops_the_run_with_its_reason(tmp_path):

@@ -500,14 +500,14 @@ def run(args: argparse.Namespace) -> int:
         todo = shard_pairs(pairs, *parse_shard(args.shard)) if args.shard else pairs
         match_fn = PairMatcher(args, images)
         clock = StageClock(timings)
-        jobs, threads = matching_jobs(args, cache, settings, todo)
+        jobs, threads, per_job = matching_jobs(args)
         new, cached = match_pairs(todo, match_fn, cache, settings, progress=not args.quiet, jobs=jobs,
-                                  threads=threads)
+                                  threads=threads, min_per_job=per_job)
         clock.lap("matching")
         where = f"shard {args.shard}: " if args.shard else ""
         m = match_fn.matcher  # None when every pair came from the cache or the workers matched them
         how = "" if m is None else f" on {m.device.type} ({m.precision})"
-        if jobs > 1 and new:
+        if m is None and new:  # matched here by worker processes
             how = (f" on {matcher_device(args)} ({json.loads(settings)['precision']}) in {jobs} processes of "
                    f"{threads} thread{'s' if threads > 1 else ''}")
         counts = f"{new} pair(s), {cached} already cached ({len(todo)} of {len(pairs)} pairs)"
@@ -776,21 +776,19 @@ def matcher_device(args: argparse.Namespace) -> str:
     return resolve_device(args.device).type
 
 
-def matching_jobs(args: argparse.Namespace, cache, settings: str, todo) -> tuple[int, int]:
-    """``(processes, torch threads each)`` for matching ``todo``: ``--jobs`` where given, else
-    :data:`MATCH_JOBS` on a CPU with the torch backend when at least :data:`MIN_PAIRS_PER_JOB` uncached
-    pairs per process remain, else one process with this process's threads."""
+def matching_jobs(args: argparse.Namespace) -> tuple[int, int, int]:
+    """``(processes, torch threads each, the fewest pairs per process worth the processes)`` for
+    :func:`~affineformer.sfm.pipeline.match_pairs`: ``--jobs`` where given (from one pair per process),
+    else :data:`MATCH_JOBS` on a CPU with the torch backend from :data:`MIN_PAIRS_PER_JOB` uncached pairs
+    per process, else one process with this process's threads."""
     import torch
 
-    from ..sfm.pipeline import cache_path
-
-    jobs = args.jobs
+    jobs, per_job = args.jobs, 1
     if jobs == 0:
         jobs = 1
         if args.backend == "torch" and matcher_device(args) == "cpu" and torch.get_num_threads() > 1:
-            n = sum(not cache_path(cache, p, settings).is_file() for p in todo)
-            jobs = MATCH_JOBS if n >= MATCH_JOBS * MIN_PAIRS_PER_JOB else 1
-    return jobs, max(1, torch.get_num_threads() // jobs)
+            jobs, per_job = MATCH_JOBS, MIN_PAIRS_PER_JOB
+    return jobs, max(1, torch.get_num_threads() // jobs), per_job
 
 
 class PairMatcher:

@@ -86,19 +86,21 @@ def match_pairs(
     progress: bool = True,
     jobs: int = 1,
     threads: int | None = None,
+    min_per_job: int = 1,
 ) -> tuple[int, int]:
     """Match every pair not yet cached; returns ``(newly matched, already cached)``.
 
-    ``jobs`` > 1 (and at least that many pairs to match): that many worker processes, each matching a
-    contiguous run of the pairs with ``threads`` torch threads (default: this process's threads over
-    ``jobs``, at least 1) and writing its cache files itself (:func:`match_in_processes`).
+    ``jobs`` > 1 (and at least ``min_per_job`` pairs per process to match, else one process): that many
+    worker processes, each matching a contiguous run of the pairs with ``threads`` torch threads
+    (default: this process's threads over ``jobs``, at least 1) and writing its cache files itself
+    (:func:`match_in_processes`).
     ``match_fn`` must then be picklable (a module-level function or an object such as
     ``reconstruct``'s ``PairMatcher``); a pair's matches do not depend on which process computed them.
     """
     cache_dir = Path(cache_dir)
     cache_dir.mkdir(parents=True, exist_ok=True)
     todo = [p for p in pairs if load_pair(cache_path(cache_dir, p, settings), p, settings) is None]
-    if jobs > 1 and len(todo) >= jobs:
+    if jobs > 1 and len(todo) >= jobs * max(1, min_per_job):
         match_in_processes(todo, match_fn, cache_dir, settings, jobs, threads, progress)
         return len(todo), len(pairs) - len(todo)
     from tqdm import tqdm
