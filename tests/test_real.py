@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from affineformer.data.real import scenes_of
-from affineformer.data.real.pseudo_gt import PairRule, SceneModel, pair_statistics, select_pairs
+from affineformer.data.real.pseudo_gt import PairRule, SceneModel, pair_statistics, pose_spread, select_pairs
 from affineformer.evaluation.real import RealPose
 from affineformer.evaluation.runner import EvalConfig, evaluate, format_table
 from affineformer.methods import build_method
@@ -58,6 +58,43 @@ def test_pair_statistics_known_answer():
     # the pair of nearly coincident cameras (0, 2) has no triangulation angle: refused by the rule
     keep = select_pairs(m, PairRule(min_shared=10, min_angle_deg=2.0))
     assert [(p["i"], p["j"]) for p in keep] == [(1, 2), (0, 1)]  # sorted by overlap
+
+
+def _rotation_y(deg: float) -> np.ndarray:
+    a = math.radians(deg)
+    return np.array([[math.cos(a), 0, math.sin(a)], [0, 1, 0], [-math.sin(a), 0, math.cos(a)]])
+
+
+def test_pose_spread_known_answer_and_pairs_above_it_refused():
+    a = math.radians(20.0)
+    centres = [[0.0, 0.0, -10.0], [10 * math.sin(a), 0.0, -10 * math.cos(a)], [-10 * math.sin(a), 1.0, -10.0]]
+    m = _model(centres, np.zeros((100, 3)), [np.arange(100)] * 3)
+    poses = {n: m.T_cw[k] for k, n in enumerate(m.names)}
+    # a repeat in another gauge (rotated, shifted and scaled world) has the same relative poses
+    G = np.eye(4)
+    G[:3, :3], G[:3, 3] = 2.0 * _rotation_y(30.0), [1.0, -2.0, 3.0]
+    S = np.diag([2.0, 2.0, 2.0, 1.0])
+    gauge = {n: S @ T @ np.linalg.inv(G) for n, T in poses.items()}  # world scaled by 2 with the gauge
+    spread = pose_spread(m, [gauge])
+    assert max(spread.values()) < 1e-6
+    # a repeat where camera 1 is turned by 0.7 deg about its own centre: its pairs move by 0.7 deg
+    turned = dict(poses)
+    T1 = poses["im1.png"].copy()
+    c1 = m.centre(1)
+    T1[:3, :3] = _rotation_y(0.7) @ T1[:3, :3]
+    T1[:3, 3] = -T1[:3, :3] @ c1
+    turned["im1.png"] = T1
+    spread = pose_spread(m, [gauge, turned])
+    assert spread[(0, 1)] == pytest.approx(0.7, abs=1e-6) and spread[(1, 2)] == pytest.approx(0.7, abs=1e-6)
+    assert spread[(0, 2)] < 1e-6
+    # a repeat that did not register camera 2: its pairs have no known spread
+    missing = {n: T for n, T in poses.items() if n != "im2.png"}
+    assert pose_spread(m, [missing])[(0, 2)] == math.inf
+    rule = PairRule(min_shared=10, min_angle_deg=2.0, max_spread_deg=0.5)
+    assert len(select_pairs(m, rule)) == 3
+    kept = select_pairs(m, rule, spread)
+    assert [(p["i"], p["j"]) for p in kept] == [(0, 2)] and kept[0]["spread_deg"] < 1e-6
+    assert len(select_pairs(m, PairRule(min_shared=10, min_angle_deg=2.0, max_spread_deg=1.0), spread)) == 3
 
 
 def _tiny_cache(tmp_path, split="test"):
@@ -117,6 +154,19 @@ def test_runner_counts_matches_on_pairs_of_different_scenes(tmp_path):
     # independent random textures: SIFT's ratio test lets almost nothing through
     assert m["nonoverlap_matches"] == np.mean([r["num_matches"] for r in m["nonoverlap_per_pair"]])
     assert "#m/no-ovl" in format_table(res)
+    assert list(m["per_scene"]) == [s.name for s in scenes_of("test")] and "per scene" in format_table(res)
+
+
+def test_per_scene_auc_known_answer():
+    from affineformer.evaluation.runner import per_scene_auc
+
+    pairs = ["a/p0", "b/p0", "a/p1", "nonoverlap/x"]
+    out = per_scene_auc(pairs[:3], np.array([0.0, 2.5, np.inf]))
+    assert list(out) == ["a", "b"] and out["a"]["pairs"] == 2 and out["b"]["pairs"] == 1
+    assert out["a"]["auc@5"] == pytest.approx(50.0) and out["a"]["auc@20"] == pytest.approx(50.0)
+    # one pair at 2.5 deg: the trapezoid's recall ramps from (0, 0) to (2.5, 1), so AUC@t = 1 - 1.25 / t
+    assert [out["b"][f"auc@{t}"] for t in (5, 10, 20)] == pytest.approx([75.0, 87.5, 93.75])
+    assert per_scene_auc(["p0", "p1"], np.zeros(2)) == {}
 
 
 def test_real_benchmark_not_built_is_a_user_error(tmp_path):
@@ -147,7 +197,7 @@ def test_isotonic_calibration_known_answer_and_lower_calibration_error():
 def test_pseudo_ground_truth_recovers_the_poses_of_a_rendered_sequence(tmp_path):
     """COLMAP (SIFT, mapping, bundle adjustment, undistortion) on 16 rendered views of a textured 3D
     scene with known cameras: every view registers and the relative poses match the truth."""
-    from affineformer.data.real.pseudo_gt import reconstruct
+    from affineformer.data.real.pseudo_gt import reconstruct, repeat_poses
     from affineformer.data.synthetic import TextureAtlas, _clear_boxes, intrinsics, render_view, sample_scene
     from affineformer.data.textures import TextureSource
     from affineformer.evaluation.metrics import relative_pose_error
@@ -191,6 +241,13 @@ def test_pseudo_ground_truth_recovers_the_poses_of_a_rendered_sequence(tmp_path)
     err = np.array([error(p["i"], p["j"]) for p in pairs])
     assert np.all(np.median(err, axis=0) < 0.2)
     assert err[:, 0].max() < 0.5 and err[:, 1].max() < 1.0
+    # the same reconstruction with another seed (as the build measures every evaluation scene): on this
+    # well-posed sequence its relative poses stay within the rule's 1 deg, so no pair is refused
+    repeats = repeat_poses(tmp_path / "images", tmp_path / "repeats", model.names, [1], num_threads=1)
+    assert len(repeats[0]) == n
+    spread = pose_spread(model, repeats)
+    assert np.median([spread[(p["i"], p["j"])] for p in pairs]) < 0.2
+    assert len(select_pairs(model, PairRule(), spread)) == len(pairs)
 
 
 def test_cli_eval_pose_real_split(tmp_path, capsys):

@@ -144,6 +144,20 @@ def _finite_or_none(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
 
+def per_scene_auc(pairs: Sequence[str], errors: np.ndarray) -> dict[str, dict]:
+    """Pose AUC per scene, for pair names ``"scene/..."``: ``{scene: {"pairs", "auc@5", "auc@10",
+    "auc@20"}}`` (percent), scenes in first-seen order; empty when the names carry no scene."""
+    groups: dict[str, list[int]] = {}
+    for k, name in enumerate(pairs):
+        if "/" in name:
+            groups.setdefault(name.split("/", 1)[0], []).append(k)
+    out = {}
+    for scene, idx in groups.items():
+        aucs = metrics.error_auc(np.asarray(errors, dtype=np.float64)[idx], metrics.POSE_THRESHOLDS)
+        out[scene] = {"pairs": len(idx), **{f"auc@{t:g}": 100.0 * v for t, v in aucs.items()}}
+    return out
+
+
 def summarise(benchmark: Benchmark, records: dict[str, MethodRecord], cfg: EvalConfig) -> dict:
     """Results dict (JSON-ready: failed pairs have ``null`` errors).
 
@@ -154,7 +168,8 @@ def summarise(benchmark: Benchmark, records: dict[str, MethodRecord], cfg: EvalC
     share, percent); benchmarks with pairs of different scenes add ``nonoverlap_matches`` (mean
     matches returned there) and ``nonoverlap_per_pair``; all have
     ``num_matches`` (mean), ``seconds_per_pair`` (mean), ``failed`` (count) and ``per_pair``
-    (``pair``, ``error``, ``num_matches``, ``seconds`` and, for pose, ``rot_error``, ``trans_error``).
+    (``pair``, ``error``, ``num_matches``, ``seconds`` and, for pose, ``rot_error``, ``trans_error``);
+    pose benchmarks of several scenes add ``per_scene`` (:func:`per_scene_auc`).
     """
     task = benchmark.task
     out_methods = {}
@@ -193,6 +208,10 @@ def summarise(benchmark: Benchmark, records: dict[str, MethodRecord], cfg: EvalC
                 row["num_correct"] = rec.num_correct[i]
             per_pair.append(row)
         m["per_pair"] = per_pair
+        if task == "pose":
+            scenes = per_scene_auc(rec.pairs, errs)
+            if len(scenes) > 1:
+                m["per_scene"] = scenes
         out_methods[name] = m
     nonoverlap = max((len(r.nonoverlap) for r in records.values()), default=0)
     return {
@@ -261,6 +280,18 @@ def format_table(results: dict) -> str:
             else:
                 cells.append(f"{v:>10.1f}")
         lines.append(n.ljust(w0) + "".join(cells))
+    scenes = next((m["per_scene"] for m in results["methods"].values() if "per_scene" in m), None)
+    if scenes:
+        lines.append("per scene, pose AUC@5 / @10 / @20:")
+        heads = [f"{sc} ({v['pairs']})" for sc, v in scenes.items()]
+        width = max(len(h) for h in heads) + 2
+        lines.append("method".ljust(w0) + "".join(h.rjust(width) for h in heads))
+        for n in names:
+            cells = [
+                "{:.1f} / {:.1f} / {:.1f}".format(*(v[f"auc@{t}"] for t in (5, 10, 20))).rjust(width)
+                for v in results["methods"][n].get("per_scene", {}).values()
+            ]
+            lines.append(n.ljust(w0) + "".join(cells))
     return "\n".join(lines)
 
 

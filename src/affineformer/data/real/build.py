@@ -21,12 +21,28 @@ import numpy as np
 
 from ..photos._util import log, sha256_file
 from ..photos.archives import download_pypi
-from .pseudo_gt import PairRule, SceneModel, reconstruct, select_pairs
+from .pseudo_gt import (
+    GT_SEEDS,
+    PairRule,
+    SceneModel,
+    pair_passes,
+    pair_statistics,
+    pose_spread,
+    reconstruct,
+    repeat_poses,
+    select_pairs,
+)
 from .sources import TRAIN, RealScene
 
 #: Pairs of a ``train`` scene: every pair with enough shared tracks for the coarse loss (it needs no
 #: triangulation angle: the tracks themselves are the supervision, not the relative pose).
 TRAIN_RULE = PairRule(min_shared=30, overlap=(0.05, 1.0), min_angle_deg=0.0, max_pairs=100_000)
+
+#: COLMAP threads of an evaluation scene's reconstructions. COLMAP is deterministic for a seed only at
+#: a fixed thread count: on two threads the same images gave the chateau 1189-1209 points and the
+#: hallway a focal length of 1765-1820 px from run to run (2026-12-24), so the benchmark's ground truth
+#: changed with each build. One thread builds the same pairs and poses on every machine.
+EVAL_THREADS = 1
 
 DEFAULT_CACHE = Path("~/.cache/affineformer/real").expanduser()
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
@@ -160,6 +176,7 @@ def build_scene(scene: RealScene, cache: Path, rule: PairRule | None = None, for
     images = root / "images"
     if images.exists():
         shutil.rmtree(images)
+    spread = None  # the ground truth's spread over repeated reconstructions (evaluation scenes)
     if scene.kind == "rectified":
         raw.rename(images)
         model = rectified_model(scene, images, names)
@@ -170,13 +187,19 @@ def build_scene(scene: RealScene, cache: Path, rule: PairRule | None = None, for
         if scene.pinhole:
             fx, fy, cx, cy = scene.pinhole
             K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
-        model, undistorted = reconstruct(
-            raw, root / "work", names, single_camera=scene.single_camera, matching=scene.matching, K=K
-        )
+        options = {"single_camera": scene.single_camera, "matching": scene.matching, "K": K}
+        evaluation = scene.split != TRAIN
+        if evaluation:
+            options["num_threads"] = EVAL_THREADS
+        model, undistorted = reconstruct(raw, root / "work", names, **options)
         shutil.move(str(undistorted), str(images))
         shutil.rmtree(root / "work")
+        if evaluation:  # the ground truth's stability: the same reconstruction with other seeds
+            log(f"{scene.name}: COLMAP again with seeds {list(GT_SEEDS[1:])} (ground-truth spread)")
+            repeats = repeat_poses(raw, root / "repeats", names, GT_SEEDS[1:], **options)
+            spread = pose_spread(model, repeats)
         shutil.rmtree(raw)
-        pairs = select_pairs(model, rule)
+        pairs = select_pairs(model, rule, spread)
     model.save(root / "model.npz")
     entry = {
         "scene": scene.name,
@@ -190,6 +213,18 @@ def build_scene(scene: RealScene, cache: Path, rule: PairRule | None = None, for
         "reconstruction": model.stats,
         "pairs": len(pairs),
     }
+    if spread is not None:
+        kept = [p["spread_deg"] for p in pairs]
+        entry["ground_truth_spread"] = {
+            "seeds": list(GT_SEEDS),
+            "max_spread_deg": rule.max_spread_deg,
+            "refused_pairs": sum(
+                v > rule.max_spread_deg and pair_passes(pair_statistics(model, i, j), rule)
+                for (i, j), v in spread.items()
+            ),
+            "median_deg": float(np.median(kept)) if kept else None,
+            "max_deg": float(np.max(kept)) if kept else None,
+        }
     doc = {
         "rule": asdict(rule),
         "manifest": entry,

@@ -27,6 +27,11 @@ from ...errors import UserError
 #: COLMAP camera model of the reconstruction, before undistortion.
 CAMERA_MODEL = "SIMPLE_RADIAL"
 
+#: Seeds of the repeated reconstructions of an evaluation scene: the first gives the ground truth, the
+#: others measure how far its relative poses move with COLMAP's random choices (initial pair, RANSAC
+#: samples), see :func:`pose_spread`.
+GT_SEEDS = (0, 1, 2)
+
 
 @dataclass
 class SceneModel:
@@ -226,6 +231,62 @@ def reconstruct(
     return model, out / "images"
 
 
+def sparse_poses(sparse: str | Path) -> dict[str, np.ndarray]:
+    """World-to-camera ``(4, 4)`` pose of every registered image of a COLMAP model folder, by name
+    (undistortion keeps the poses, so a distorted model's poses are its undistorted model's)."""
+    from ...sfm.database import import_pycolmap
+
+    rec = import_pycolmap().Reconstruction(str(sparse))
+    return {
+        im.name: np.vstack([im.cam_from_world().matrix(), [0.0, 0.0, 0.0, 1.0]])
+        for im in rec.images.values()
+        if im.has_pose
+    }
+
+
+def repeat_poses(
+    image_dir: str | Path, work_dir: str | Path, image_names: Sequence[str], seeds: Sequence[int], **kwargs
+) -> list[dict[str, np.ndarray]]:
+    """:func:`sparse_poses` of :func:`sift_reconstruction` of the same images once per seed (in
+    ``work_dir/seed<k>``, removed after); ``kwargs`` as for :func:`sift_reconstruction` (the same
+    options as the ground truth's, so that only the seed differs). A seed whose run registers nothing
+    gives an empty dict."""
+    out = []
+    for seed in seeds:
+        work = Path(work_dir) / f"seed{seed}"
+        try:
+            out.append(sparse_poses(sift_reconstruction(image_dir, work, image_names, seed=seed, **kwargs)))
+        except UserError:
+            out.append({})
+        shutil.rmtree(work, ignore_errors=True)
+    return out
+
+
+def pose_spread(model: SceneModel, repeats: Sequence[dict[str, np.ndarray]]) -> dict[tuple[int, int], float]:
+    """How far the ground truth of each pair moves between reconstructions.
+
+    For every image pair ``(i, j)``, ``i < j``, of ``model``: the largest pose error (the benchmark's
+    ``max(rotation error, translation-direction error)``, degrees) of a repeat's relative pose
+    ``T_j T_i^-1`` against the model's; ``inf`` where a repeat did not register both images. Poses
+    are compared relative to each other, so each repeat's own gauge (origin, rotation, scale) cancels.
+    """
+    from ...evaluation.metrics import pose_error
+
+    spread = {}
+    for i in range(len(model.names)):
+        for j in range(i + 1, len(model.names)):
+            worst = 0.0
+            for poses in repeats:
+                a, b = poses.get(model.names[i]), poses.get(model.names[j])
+                if a is None or b is None:
+                    worst = float("inf")
+                    break
+                rel = b @ np.linalg.inv(a)
+                worst = max(worst, pose_error(model.relative_pose(i, j), rel[:3, :3], rel[:3, 3]))
+            spread[(i, j)] = worst
+    return spread
+
+
 def scene_model(rec, num_input_images: int) -> SceneModel:
     """:class:`SceneModel` of a pinhole ``pycolmap.Reconstruction`` (registered images by name)."""
     images = sorted((im for im in rec.images.values() if im.has_pose), key=lambda im: im.name)
@@ -284,6 +345,12 @@ class PairRule:
     overlap: tuple[float, float] = (0.1, 1.0)
     min_angle_deg: float = 2.0
     max_pairs: int = 60
+    # Largest pose spread (:func:`pose_spread`, degrees) of a pair's ground truth over the repeated
+    # reconstructions. 1 deg is a fifth of the smallest AUC threshold (5 deg): a pair whose ground truth
+    # moves more than that between equally valid reconstructions cannot rank methods at AUC@5. Decided
+    # on 2026-12-24 before any method ran on the rebuilt pairs (the hallway's focal length moved
+    # 1742-1820 px between seeds and its relative poses up to 3.4 deg).
+    max_spread_deg: float = 1.0
 
 
 def pair_statistics(model: SceneModel, i: int, j: int) -> dict:
@@ -300,21 +367,34 @@ def pair_statistics(model: SceneModel, i: int, j: int) -> dict:
     return {"shared": int(len(shared)), "overlap": float(overlap), "angle_deg": angle}
 
 
-def select_pairs(model: SceneModel, rule: PairRule = PairRule()) -> list[dict]:
+def pair_passes(stats: dict, rule: PairRule) -> bool:
+    """Whether a pair's :func:`pair_statistics` pass ``rule`` (the spread aside)."""
+    lo, hi = rule.overlap
+    return (
+        stats["shared"] >= rule.min_shared
+        and lo <= stats["overlap"] <= hi
+        and stats["angle_deg"] >= rule.min_angle_deg
+    )
+
+
+def select_pairs(
+    model: SceneModel, rule: PairRule = PairRule(), spread: dict[tuple[int, int], float] | None = None
+) -> list[dict]:
     """Pairs ``{"i", "j", "shared", "overlap", "angle_deg"}`` of ``model`` that pass ``rule``, sorted
-    by overlap and thinned evenly to ``rule.max_pairs``."""
+    by overlap and thinned evenly to ``rule.max_pairs``. ``spread``: per pair ``(i, j)``, ``i < j``, the
+    ground truth's :func:`pose_spread`; given, pairs above ``rule.max_spread_deg`` are refused and the
+    others carry ``spread_deg``."""
     from ...evaluation.benchmarks import subsample
 
     keep = []
     for i in range(len(model.names)):
         for j in range(i + 1, len(model.names)):
             s = pair_statistics(model, i, j)
-            lo, hi = rule.overlap
-            if (
-                s["shared"] >= rule.min_shared
-                and lo <= s["overlap"] <= hi
-                and s["angle_deg"] >= rule.min_angle_deg
-            ):
+            if spread is not None:
+                s["spread_deg"] = float(spread.get((i, j), float("inf")))
+                if not s["spread_deg"] <= rule.max_spread_deg:
+                    continue
+            if pair_passes(s, rule):
                 keep.append({"i": i, "j": j, **s})
     keep.sort(key=lambda p: (p["overlap"], p["i"], p["j"]))
     return subsample(keep, rule.max_pairs)
