@@ -119,6 +119,7 @@ def sift_reconstruction(
     quadratic_overlap: bool = True,
     mapping_threads: int | None = None,
     timings: dict | None = None,
+    focal: float | None = None,
 ) -> Path:
     """COLMAP's own SIFT pipeline on the images of ``image_dir``: extraction, matching, incremental
     mapping with bundle adjustment. Returns the folder of the model with the most registered images
@@ -126,7 +127,9 @@ def sift_reconstruction(
     sequential matching (each image with the next ``overlap`` images) and ``quadratic_overlap``
     COLMAP's extension of it to the images ``2^k`` further on; ``mapping_threads``: threads of the
     mapping alone (default ``num_threads``); ``timings``: if given, receives the seconds of
-    ``extraction``, ``matching`` (with COLMAP's verification) and ``mapping``."""
+    ``extraction``, ``matching`` (with COLMAP's verification) and ``mapping``; ``focal``: hold the
+    SIMPLE_RADIAL camera's focal length at this value in pixels (principal point at the image centre,
+    radial term estimated), to probe how well the images determine it (ignored when ``K`` is given)."""
     from ...sfm.database import import_pycolmap
     from ...sfm.pipeline import StageClock
 
@@ -143,6 +146,11 @@ def sift_reconstruction(
     lap = StageClock(timings).lap
     reader = pycolmap.ImageReaderOptions()
     reader.camera_model = CAMERA_MODEL
+    if focal is not None and K is None:
+        import cv2
+
+        h, w = cv2.imread(str(image_dir / names[0]), cv2.IMREAD_GRAYSCALE).shape
+        reader.camera_params = f"{float(focal)},{w / 2},{h / 2},0"
     if K is not None:  # COLMAP's pixel origin is the corner of the first pixel: +0.5
         reader.camera_model = "PINHOLE"
         reader.camera_params = ",".join(
@@ -183,6 +191,8 @@ def sift_reconstruction(
         options.ba_refine_focal_length = False
         options.ba_refine_principal_point = False
         options.ba_refine_extra_params = False
+    elif focal is not None:
+        options.ba_refine_focal_length = False
     models = pycolmap.incremental_mapping(db, image_dir, work / "sparse", options)
     lap("mapping")
     if not models:
