@@ -12,6 +12,10 @@ streams or the held-out photos). The rule of docs/design.md "Real footage in tra
 the candidate wins if its real-val pose AUC@10 is at least ``--min-gain`` (1.0) higher, its rendered
 pose AUC@10 at most ``--pose-slack`` (2.0) lower and its photo-homography AUC@3px at most
 ``--homography-slack`` (1.0) lower. Exit status 0 either way; the verdict is the last line.
+
+An inference round judges a matcher option instead of new tensors: ``--candidate-option KEY=VALUE``
+(repeatable; for example ``min_confidence=0.5``) builds the candidate with that option of
+:func:`affineformer.methods.build_method`, and the candidate file may be the baseline itself.
 """
 
 from __future__ import annotations
@@ -45,6 +49,31 @@ def verdict(
     return ok, lines
 
 
+#: The AffineFormer options of :func:`affineformer.methods.build_method` a candidate may set (it
+#: ignores unknown names, so a misspelt one would silently judge the baseline against itself).
+MATCHER_OPTIONS = ("prewarp", "precision", "threshold", "min_confidence", "min_verified",
+                   "first_pass_scale", "rotation", "scale")
+
+
+def parse_options(items: list[str]) -> dict:
+    """``["KEY=VALUE", ...]`` -> ``{KEY: VALUE}``, each value read as JSON where it parses (numbers,
+    booleans, null), else kept as a string; a ValueError names an item without ``=`` or a key not in
+    :data:`MATCHER_OPTIONS`."""
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--candidate-option needs KEY=VALUE, got {item!r}")
+        if key not in MATCHER_OPTIONS:
+            known = ", ".join(MATCHER_OPTIONS)
+            raise ValueError(f"--candidate-option: unknown matcher option {key!r} (one of {known})")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("candidate", help="the candidate .safetensors file")
@@ -56,7 +85,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--homography-slack", type=float, default=1.0)
     ap.add_argument("--cache-dir", default=str(Path("~/.cache/affineformer/validation").expanduser()))
     ap.add_argument("--output", default=None, help="write both results as JSON here")
+    ap.add_argument("--candidate-option", action="append", default=[], metavar="KEY=VALUE",
+                    help="build the candidate with this matcher option (repeatable)")
     args = ap.parse_args(argv)
+    try:
+        options = parse_options(args.candidate_option)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
 
     from affineformer.errors import UserError
     from affineformer.evaluation.benchmarks import evaluate_validation, validation_benchmarks
@@ -74,15 +110,16 @@ def main(argv: list[str] | None = None) -> int:
             print(f"wrote the baseline's inference defaults into {candidate}")
         benches = validation_benchmarks(args.pose_pairs, args.homography_pairs, False, args.cache_dir)
         methods = []
-        for label, path in (("baseline", baseline), ("candidate", candidate)):
-            m = build_method("affineformer", weights=str(path))
+        for label, path, extra in (("baseline", baseline, {}), ("candidate", candidate, options)):
+            m = build_method("affineformer", weights=str(path), **extra)
             m.name = label
             methods.append(m)
     except UserError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     print(f"baseline {baseline}\ncandidate {candidate}\ninference defaults (both): "
-          + ", ".join(f"{k}={v}" for k, v in inference.items() if k != "confidence_calibration"), flush=True)
+          + ", ".join(f"{k}={v}" for k, v in inference.items() if k != "confidence_calibration")
+          + (f"\ncandidate options: {options}" if options else ""), flush=True)
     results = evaluate_validation(benches, methods)
     ok, lines = verdict(results["baseline"], results["candidate"], args.min_gain, args.pose_slack,
                         args.homography_slack)

@@ -283,6 +283,17 @@ def test_validate_weights_rule(load_script):
     assert not ok and lines[2].endswith("FAIL") and lines[0].endswith("pass")
 
 
+def test_validate_weights_candidate_options(load_script):
+    mod = load_script("validate_weights")
+    assert mod.parse_options(["min_confidence=0.5", "prewarp=none", "min_verified=0"]) == {
+        "min_confidence": 0.5, "prewarp": "none", "min_verified": 0}
+    with pytest.raises(ValueError, match="KEY=VALUE"):
+        mod.parse_options(["min_confidence"])
+    with pytest.raises(ValueError, match="unknown matcher option 'min_confidance'"):
+        mod.parse_options(["min_confidance=0.5"])
+    assert mod.main(["x.safetensors", "--candidate-option", "bogus=1"]) == 2  # one line, no traceback
+
+
 def test_validation_benchmarks_need_the_training_photos(tmp_path, monkeypatch):
     from affineformer.evaluation import benchmarks
 
