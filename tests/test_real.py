@@ -194,22 +194,19 @@ def test_isotonic_calibration_known_answer_and_lower_calibration_error():
     assert raw > 0.2 and calibration.expected_calibration_error(calibration.apply(knots, s), ok) < 0.03
 
 
-def test_pseudo_ground_truth_recovers_the_poses_of_a_rendered_sequence(tmp_path):
-    """COLMAP (SIFT, mapping, bundle adjustment, undistortion) on 16 rendered views of a textured 3D
-    scene with known cameras: every view registers and the relative poses match the truth."""
-    from affineformer.data.real.pseudo_gt import reconstruct, repeat_poses
+def _rendered_walk(folder, n: int, w: int, h: int) -> tuple[list[np.ndarray], np.ndarray]:
+    """``n`` rendered ``w x h`` views ``v00.png``... of a textured 3D scene into ``folder``, the camera
+    on a sideways walk with height and depth changes (depth changes make the focal length observable);
+    the true world-to-camera poses and ``K``."""
     from affineformer.data.synthetic import TextureAtlas, _clear_boxes, intrinsics, render_view, sample_scene
     from affineformer.data.textures import TextureSource
-    from affineformer.evaluation.metrics import relative_pose_error
 
     rng = np.random.default_rng(3)
     textures = TextureSource(split="val")
     keys = textures.draw_keys(rng, 12)
     scene, used = sample_scene(rng, keys)
-    w, h, n = 640, 480, 16
     K = intrinsics(0.9 * w, w, h)
     target = np.array([0.0, scene.ground - 0.8, 7.0])
-    # a sideways walk with height and depth changes (depth changes make the focal length observable)
     centres = [
         np.array([-1.5 + 3.0 * k / (n - 1), -0.3 * math.sin(13 * k / n), 1.5 * math.sin(9 * k / n)])
         for k in range(n)
@@ -217,10 +214,21 @@ def test_pseudo_ground_truth_recovers_the_poses_of_a_rendered_sequence(tmp_path)
     scene = _clear_boxes(scene, centres)
     atlas = TextureAtlas.build([textures.get(keys[k]) for k in used])
     T_true = [_look_at(c, target) for c in centres]
-    (tmp_path / "images").mkdir()
+    folder.mkdir(parents=True)
     for k, T in enumerate(T_true):
         img = render_view(scene, atlas, K, T, w, h)["image"]
-        cv2.imwrite(str(tmp_path / "images" / f"v{k:02d}.png"), np.round(img * 255).astype(np.uint8))
+        cv2.imwrite(str(folder / f"v{k:02d}.png"), np.round(img * 255).astype(np.uint8))
+    return T_true, K
+
+
+def test_pseudo_ground_truth_recovers_the_poses_of_a_rendered_sequence(tmp_path):
+    """COLMAP (SIFT, mapping, bundle adjustment, undistortion) on 16 rendered views of a textured 3D
+    scene with known cameras: every view registers and the relative poses match the truth."""
+    from affineformer.data.real.pseudo_gt import reconstruct, repeat_poses
+    from affineformer.evaluation.metrics import relative_pose_error
+
+    n = 16
+    T_true, K = _rendered_walk(tmp_path / "images", n, 640, 480)
     # one thread: COLMAP is deterministic for a seed only at a fixed thread count (a multithreaded run
     # once registered one view 75 deg off)
     model, undistorted = reconstruct(tmp_path / "images", tmp_path / "work", num_threads=1)
@@ -248,6 +256,39 @@ def test_pseudo_ground_truth_recovers_the_poses_of_a_rendered_sequence(tmp_path)
     spread = pose_spread(model, repeats)
     assert np.median([spread[(p["i"], p["j"])] for p in pairs]) < 0.2
     assert len(select_pairs(model, PairRule(), spread)) == len(pairs)
+
+
+def test_build_of_an_evaluation_scene_is_repeatable_and_measures_its_spread(tmp_path):
+    """The build end to end on a photo scene in a wheel (rendered views): one COLMAP thread, the
+    ground truth's spread over the other seeds in the manifest and on every pair, and a rebuild that
+    gives the same poses and pairs to the bit."""
+    import zipfile
+
+    from affineformer.data.real.build import build_scene
+    from affineformer.data.real.sources import RealScene
+
+    _rendered_walk(tmp_path / "views", 10, 480, 360)
+    downloads = tmp_path / "cache" / "downloads"
+    downloads.mkdir(parents=True)
+    with zipfile.ZipFile(downloads / "walkscene-1.0-py3-none-any.whl", "w") as z:
+        for f in sorted((tmp_path / "views").iterdir()):
+            z.write(f, f"walkscene/images/{f.name}")
+    scene = RealScene(
+        name="walk", split="test", spec="walkscene==1.0", archive="wheel", member="walkscene/images",
+        kind="photos", licence="test", description="rendered walk",
+    )
+    entry = build_scene(scene, tmp_path / "cache", PairRule(min_shared=30))
+    spread = entry["ground_truth_spread"]
+    assert spread["seeds"] == [0, 1, 2] and spread["refused_pairs"] == 0 and spread["max_deg"] < 1.0
+    doc = json.loads((tmp_path / "cache" / "walk" / "pairs.json").read_text())
+    assert len(doc["pairs"]) == entry["pairs"] >= 10
+    assert all(0.0 <= p["spread_deg"] <= 1.0 for p in doc["pairs"])
+    first = SceneModel.load(tmp_path / "cache" / "walk" / "model.npz")
+    assert first.stats["registered"] == 10
+    build_scene(scene, tmp_path / "cache", PairRule(min_shared=30), force=True)
+    again = SceneModel.load(tmp_path / "cache" / "walk" / "model.npz")
+    np.testing.assert_array_equal(first.T_cw, again.T_cw)
+    assert json.loads((tmp_path / "cache" / "walk" / "pairs.json").read_text())["pairs"] == doc["pairs"]
 
 
 def test_cli_eval_pose_real_split(tmp_path, capsys):
