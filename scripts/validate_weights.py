@@ -6,12 +6,12 @@
 
 Both files run as the shipped matcher (the baseline's inference metadata, which is written into the
 candidate file first when it differs; precision "auto"), in one process, on validation data only:
-the real ``val`` scenes (scripts/build_real_benchmark.py), rendered
-scenes of stream 777 and homographies of the training photos of stream 777 (never the benchmarks'
-streams or the held-out photos). The rule of docs/design.md "Real footage in training" decides:
-the candidate wins if its real-val pose AUC@10 is at least ``--min-gain`` (1.0) higher, its rendered
-pose AUC@10 at most ``--pose-slack`` (2.0) lower and its photo-homography AUC@3px at most
-``--homography-slack`` (1.0) lower. Exit status 0 either way; the verdict is the last line.
+the real ``val`` scenes (scripts/build_real_benchmark.py), rendered scenes of stream 777 and
+homographies of the training photos of stream 777 (``--stream`` picks another; never the
+benchmarks' streams or the held-out photos). The rule of docs/design.md "Real footage in training"
+decides: the candidate wins if its real-val pose AUC@10 is at least ``--min-gain`` (1.0) higher,
+its rendered pose AUC@10 at most ``--pose-slack`` (2.0) lower and its photo-homography AUC@3px at
+most ``--homography-slack`` (1.0) lower. Exit status 0 either way; the verdict is the last line.
 
 An inference round judges a matcher option instead of new tensors: ``--candidate-option KEY=VALUE``
 (repeatable; for example ``min_confidence=0.5``) builds the candidate with that option of
@@ -27,17 +27,18 @@ from pathlib import Path
 
 
 def verdict(
-    base: dict, cand: dict, min_gain: float, pose_slack: float, homography_slack: float
+    base: dict, cand: dict, min_gain: float, pose_slack: float, homography_slack: float, stream: int = 777
 ) -> tuple[bool, list[str]]:
     """Whether ``cand`` beats ``base`` under the rule, and one line per criterion.
 
     ``base`` / ``cand``: ``{"real-val": {"auc@10": ...}, "rendered-777": {...},
-    "photo-homography-777": {"auc@3px": ...}}``.
+    "photo-homography-777": {"auc@3px": ...}}`` (``stream`` in the last two names).
     """
     checks = [
         ("real-val", "auc@10", lambda d: d >= min_gain, f">= +{min_gain:g}"),
-        ("rendered-777", "auc@10", lambda d: d >= -pose_slack, f">= -{pose_slack:g}"),
-        ("photo-homography-777", "auc@3px", lambda d: d >= -homography_slack, f">= -{homography_slack:g}"),
+        (f"rendered-{stream}", "auc@10", lambda d: d >= -pose_slack, f">= -{pose_slack:g}"),
+        (f"photo-homography-{stream}", "auc@3px", lambda d: d >= -homography_slack,
+         f">= -{homography_slack:g}"),
     ]
     ok, lines = True, []
     for bench, key, test, need in checks:
@@ -85,6 +86,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--homography-slack", type=float, default=1.0)
     ap.add_argument("--cache-dir", default=str(Path("~/.cache/affineformer/validation").expanduser()))
     ap.add_argument("--output", default=None, help="write both results as JSON here")
+    ap.add_argument("--stream", type=int, default=777,
+                    help="seed of the rendered and photo-homography validation pairs (default 777)")
     ap.add_argument("--candidate-option", action="append", default=[], metavar="KEY=VALUE",
                     help="build the candidate with this matcher option (repeatable)")
     args = ap.parse_args(argv)
@@ -108,7 +111,8 @@ def main(argv: list[str] | None = None) -> int:
         if read_inference_defaults(candidate) != inference:
             set_inference_defaults(candidate, inference)
             print(f"wrote the baseline's inference defaults into {candidate}")
-        benches = validation_benchmarks(args.pose_pairs, args.homography_pairs, False, args.cache_dir)
+        benches = validation_benchmarks(args.pose_pairs, args.homography_pairs, False, args.cache_dir,
+                                        seed=args.stream)
         methods = []
         for label, path, extra in (("baseline", baseline, {}), ("candidate", candidate, options)):
             m = build_method("affineformer", weights=str(path), **extra)
@@ -122,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
           + (f"\ncandidate options: {options}" if options else ""), flush=True)
     results = evaluate_validation(benches, methods)
     ok, lines = verdict(results["baseline"], results["candidate"], args.min_gain, args.pose_slack,
-                        args.homography_slack)
+                        args.homography_slack, args.stream)
     print("\n".join(lines))
     if args.output:
         Path(args.output).parent.mkdir(parents=True, exist_ok=True)

@@ -281,6 +281,12 @@ def test_validate_weights_rule(load_script):
     assert not mod.verdict(base, res(65.0, 57.9, 95.0), 1.0, 2.0, 1.0)[0]  # rendered pose lost > 2
     ok, lines = mod.verdict(base, res(65.0, 60.0, 88.9), 1.0, 2.0, 1.0)
     assert not ok and lines[2].endswith("FAIL") and lines[0].endswith("pass")
+    # another validation stream names its two synthetic sets
+    rename = {"rendered-777": "rendered-9001", "photo-homography-777": "photo-homography-9001"}
+    other = {rename.get(k, k): v for k, v in res(60.0, 58.0, 89.0).items()}
+    base9001 = {rename.get(k, k): v for k, v in base.items()}
+    ok, lines = mod.verdict(base9001, other, 1.0, 2.0, 1.0, stream=9001)
+    assert ok and "rendered-9001" in lines[1]
 
 
 def test_validate_weights_candidate_options(load_script):

@@ -201,12 +201,14 @@ def validation_benchmarks(
     homography_pairs: int = 24,
     nonoverlap: bool = True,
     cache_dir: str | Path = VALIDATION_CACHE,
+    seed: int = VALIDATION_SEED,
 ) -> dict[str, Benchmark]:
     """The validation pairs: ``"real-val"`` (the real ``val`` scenes, with their pairs of different
     scenes when ``nonoverlap``), ``"rendered-777"`` (``pose_pairs`` rendered scenes of stream 777,
     kept in ``cache_dir``) and ``"photo-homography-777"`` (``homography_pairs`` homographies of the
-    permissive training photos, stream 777). UserError when the real scenes or the photos are
-    missing."""
+    permissive training photos, stream 777); ``seed`` picks another stream for the last two (their
+    names carry it), for a round that needs pairs earlier rounds have not seen. UserError when the
+    real scenes or the photos are missing."""
     from .real import RealPose
     from .synthetic import SyntheticHomography, SyntheticPose
 
@@ -214,9 +216,9 @@ def validation_benchmarks(
         raise UserError(f"{TRAINING_PHOTOS} not found: run python scripts/fetch_training_photos.py first")
     return {
         "real-val": RealPose(split="val", nonoverlap=nonoverlap),
-        "rendered-777": SyntheticPose(seed=VALIDATION_SEED, max_pairs=pose_pairs, cache_dir=str(cache_dir)),
-        "photo-homography-777": SyntheticHomography(
-            seed=VALIDATION_SEED, data_root=TRAINING_PHOTOS, max_pairs=homography_pairs
+        f"rendered-{seed}": SyntheticPose(seed=seed, max_pairs=pose_pairs, cache_dir=str(cache_dir)),
+        f"photo-homography-{seed}": SyntheticHomography(
+            seed=seed, data_root=TRAINING_PHOTOS, max_pairs=homography_pairs
         ),
     }
 
