@@ -283,6 +283,8 @@ def test_build_of_an_evaluation_scene_is_repeatable_and_measures_its_spread(tmp_
     doc = json.loads((tmp_path / "cache" / "walk" / "pairs.json").read_text())
     assert len(doc["pairs"]) == entry["pairs"] >= 10
     assert all(0.0 <= p["spread_deg"] <= 1.0 for p in doc["pairs"])
+    built = sorted(x.name for x in (tmp_path / "cache" / "walk").iterdir())
+    assert built == ["images", "model.npz", "pairs.json"]  # no scratch folder left behind
     first = SceneModel.load(tmp_path / "cache" / "walk" / "model.npz")
     assert first.stats["registered"] == 10
     build_scene(scene, tmp_path / "cache", PairRule(min_shared=30), force=True)

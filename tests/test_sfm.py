@@ -1155,7 +1155,8 @@ def test_reconstruct_turns_the_overlap_check_off_unless_asked(tmp_path):
 
 def test_reconstruct_has_its_own_confidence_floor():
     """docs/design.md "SfM defaults": ``reconstruct`` keeps matches of calibrated confidence 0.8 or
-    more unless told otherwise; ``match`` keeps them all."""
+    more unless told otherwise; ``match`` takes the weights' validated floor (None here; the shipped
+    file has none, tests/test_matcher.py)."""
     from affineformer import cli
     from affineformer.commands.reconstruct import MIN_CONFIDENCE
 
@@ -1163,7 +1164,8 @@ def test_reconstruct_has_its_own_confidence_floor():
     assert MIN_CONFIDENCE == 0.8
     assert parser.parse_args(["reconstruct", "a", "b"]).min_confidence == MIN_CONFIDENCE
     assert parser.parse_args(["reconstruct", "a", "b", "--min-confidence", "0"]).min_confidence == 0.0
-    assert parser.parse_args(["match", "a.png", "b.png", "-o", "m.npz"]).min_confidence == 0.0
+    assert parser.parse_args(["match", "a.png", "b.png", "-o", "m.npz"]).min_confidence is None
+    assert parser.parse_args(["eval", "pose", "--benchmark", "synthetic"]).min_confidence is None
 
 
 def test_reconstruct_defaults_of_the_sfm_rounds():

@@ -38,7 +38,7 @@ ARCH_FIELDS = (
 #: (fields of ModelConfig) are applied by :func:`build_model`; the matcher layer's by
 #: :class:`affineformer.Matcher`.
 NETWORK_INFERENCE_FIELDS = ("match_threshold", "fine_iterations")
-MATCHER_INFERENCE_FIELDS = ("prewarp", "confidence_calibration", "min_verified_matches")
+MATCHER_INFERENCE_FIELDS = ("prewarp", "confidence_calibration", "min_verified_matches", "min_confidence")
 INFERENCE_FIELDS = NETWORK_INFERENCE_FIELDS + MATCHER_INFERENCE_FIELDS
 
 

@@ -91,8 +91,9 @@ def _add_common(p: argparse.ArgumentParser, benchmarks: tuple[str, ...]) -> None
         help="AffineFormer coarse match threshold (default: the weights' validated value)",
     )
     p.add_argument(
-        "--min-confidence", type=float, default=0.0,
-        help="AffineFormer: keep matches of at least this (calibrated) confidence (default: 0, all)",
+        "--min-confidence", type=float, default=None,
+        help="AffineFormer: keep matches of at least this (calibrated) confidence (default: the "
+        "weights' validated value, 0 without one)",
     )
     p.add_argument(
         "--min-verified", type=int, default=None,

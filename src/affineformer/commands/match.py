@@ -50,10 +50,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def add_matcher_arguments(
-    p: argparse.ArgumentParser, min_confidence: float = 0.0, min_confidence_note: str = ""
+    p: argparse.ArgumentParser, min_confidence: float | None = None, min_confidence_note: str = ""
 ) -> None:
     """Options shared by ``match`` and ``reconstruct``; ``min_confidence``: the command's default floor
-    (``min_confidence_note``: why, for the help)."""
+    (None: the weights' validated one; ``min_confidence_note``: why, for the help)."""
     p.add_argument("--variant", choices=("light", "full"), default="light", help="model size (default light)")
     p.add_argument(
         "--weights",
@@ -76,11 +76,12 @@ def add_matcher_arguments(
     p.add_argument(
         "--min-confidence",
         type=float,
-        default=float(min_confidence),
+        default=min_confidence,
         metavar="P",
         help="keep matches whose confidence is at least P; with calibrated weights (docs/weights.md) "
-        "the confidence is the share of such matches that was correct on validation pairs "
-        f"(default {min_confidence:g}{min_confidence_note})",
+        "the confidence is the share of such matches that was correct on validation pairs (default "
+        + ("the weights' validated value, 0 without one" if min_confidence is None else f"{min_confidence:g}")
+        + f"{min_confidence_note})",
     )
     p.add_argument(
         "--min-verified",
@@ -157,7 +158,7 @@ def build_matcher(args: argparse.Namespace):
             threshold=args.threshold,
             prewarp=args.prewarp,
             precision=args.precision,
-            min_confidence=getattr(args, "min_confidence", 0.0),
+            min_confidence=getattr(args, "min_confidence", None),
             min_verified=getattr(args, "min_verified", None),
             rotation=getattr(args, "rotation", "none"),
             scale=getattr(args, "scale", "none"),

@@ -165,7 +165,8 @@ class Matcher:
         min_confidence: keep only matches whose returned confidence is at least this (0: all above
             the coarse ``threshold``). With a calibrated weights file the confidence is the expected
             share of correct matches (:mod:`affineformer.inference.calibration`), so 0.8 keeps matches
-            of which about 80 % were correct on the validation pairs.
+            of which about 80 % were correct on the validation pairs. None: the weights' validated
+            floor (0 without one).
         min_verified: a pair whose matches hold fewer than this many inliers of a fundamental-matrix
             RANSAC (1 px, :func:`affineformer.inference.prewarp.verified_inliers`) gets no matches: the
             two images are taken not to overlap (checked on all matches, before ``min_confidence``).
@@ -202,7 +203,7 @@ class Matcher:
         threshold: float | None = None,
         prewarp: str | None = None,
         precision: str = "auto",
-        min_confidence: float = 0.0,
+        min_confidence: float | None = None,
         min_verified: int | None = None,
         first_pass_scale: float = 1.0,
         feature_cache: int = 0,
@@ -222,7 +223,7 @@ class Matcher:
             raise UserError(f"prewarp must be one of {', '.join(PREWARP_MODES)}, got {prewarp!r}")
         if not 0.0 < float(first_pass_scale) <= 1.0:
             raise UserError(f"first_pass_scale must lie in (0, 1], got {first_pass_scale}")
-        if not 0.0 <= float(min_confidence) <= 1.0:
+        if min_confidence is not None and not 0.0 <= float(min_confidence) <= 1.0:
             raise UserError(f"min_confidence must lie in [0, 1], got {min_confidence}")
         from .onnx_backend import BACKENDS
 
@@ -264,6 +265,8 @@ class Matcher:
         self.prewarp = prewarp or defaults.get("prewarp", "none")
         #: knots of the weights' confidence calibration (None: the network's score is returned as is)
         self.calibration = defaults.get("confidence_calibration")
+        if min_confidence is None:
+            min_confidence = defaults.get("min_confidence", 0.0)
         self.min_confidence = float(min_confidence)
         if min_verified is None:
             min_verified = defaults.get("min_verified_matches", 0)

@@ -57,7 +57,7 @@ def build_method(name: str, **options: Any) -> Method:
             options.get("prewarp"),
             options.get("precision", "auto"),
             options.get("threshold"),
-            options.get("min_confidence") or 0.0,
+            options.get("min_confidence"),
             options.get("min_verified"),
             options.get("first_pass_scale") or 1.0,
             options.get("rotation") or "none",

@@ -28,7 +28,7 @@ class AffineFormerMatcher:
         prewarp: str | None = None,
         precision: str = "auto",
         threshold: float | None = None,
-        min_confidence: float = 0.0,
+        min_confidence: float | None = None,
         min_verified: int | None = None,
         first_pass_scale: float = 1.0,
         rotation: str = "none",

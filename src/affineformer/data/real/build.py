@@ -191,13 +191,14 @@ def build_scene(scene: RealScene, cache: Path, rule: PairRule | None = None, for
         evaluation = scene.split != TRAIN
         if evaluation:
             options["num_threads"] = EVAL_THREADS
-        model, undistorted = reconstruct(raw, root / "work", names, **options)
+        model, undistorted = reconstruct(raw, root / "work", names, seed=GT_SEEDS[0], **options)
         shutil.move(str(undistorted), str(images))
         shutil.rmtree(root / "work")
         if evaluation:  # the ground truth's stability: the same reconstruction with other seeds
             log(f"{scene.name}: COLMAP again with seeds {list(GT_SEEDS[1:])} (ground-truth spread)")
             repeats = repeat_poses(raw, root / "repeats", names, GT_SEEDS[1:], **options)
             spread = pose_spread(model, repeats)
+            shutil.rmtree(root / "repeats", ignore_errors=True)
         shutil.rmtree(raw)
         pairs = select_pairs(model, rule, spread)
     model.save(root / "model.npz")

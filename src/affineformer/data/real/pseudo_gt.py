@@ -359,7 +359,7 @@ class PairRule:
     # reconstructions. 1 deg is a fifth of the smallest AUC threshold (5 deg): a pair whose ground truth
     # moves more than that between equally valid reconstructions cannot rank methods at AUC@5. Decided
     # on 2026-12-24 before any method ran on the rebuilt pairs (the hallway's focal length moved
-    # 1742-1820 px between seeds and its relative poses up to 3.4 deg).
+    # 1742-1820 px between runs, seeds 0-2 on one and two threads, and its relative poses up to 3.4 deg).
     max_spread_deg: float = 1.0
 
 
