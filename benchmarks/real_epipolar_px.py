@@ -36,9 +36,10 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--split", default="val", choices=("val", "test"))
     ap.add_argument("--methods", default="affineformer,sift")
+    ap.add_argument("--weights", default="default", help="AffineFormer weights (default: the shipped file)")
     args = ap.parse_args(argv)
     names = args.methods.split(",")
-    methods = [build_method(n) for n in names]
+    methods = [build_method(n, weights=args.weights) for n in names]
     bench = RealPose(split=args.split, nonoverlap=False)
     dist: dict[str, list[np.ndarray]] = {n: [] for n in names}
     for pair in bench:

@@ -306,3 +306,25 @@ def test_validation_benchmarks_need_the_training_photos(tmp_path, monkeypatch):
     monkeypatch.setattr(benchmarks, "TRAINING_PHOTOS", tmp_path / "missing.txt")
     with pytest.raises(UserError, match="fetch_training_photos"):
         benchmarks.validation_benchmarks()
+
+
+def test_rerun_readme_tables_lists_every_table_with_the_given_weights(tmp_path):
+    """scripts/rerun_readme_tables.sh (DRY=1 prints its commands): every two-view table of the README,
+    each with the weights it was given; a missing file is refused in one line."""
+    import os
+    import subprocess
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "rerun_readme_tables.sh"
+    env = {**os.environ, "DRY": "1"}
+    out = subprocess.run(["bash", str(script), "W.safetensors", str(tmp_path / "o")], env=env,
+                         capture_output=True, text=True, check=True).stdout.splitlines()
+    names = [line.split(":", 1)[0] for line in out]
+    assert names == ["pose16", "pose16-none", "hom16", "hom16-none", "held16", "held16-none", "real-test",
+                     "real-val", "epipolar-px-test", "prewarp-vs-none", "plaza48", "plaza48-none", "zoom24",
+                     "zoom24-search", "rot24", "rot24-search"]
+    assert all("--weights W.safetensors" in line for line in out)
+    env.pop("DRY")
+    bad = subprocess.run(["bash", str(script), str(tmp_path / "missing.safetensors"), str(tmp_path / "o")],
+                         env=env, capture_output=True, text=True)
+    assert bad.returncode == 2 and bad.stderr.strip().startswith("error: weights file not found")
