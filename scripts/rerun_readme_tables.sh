@@ -41,35 +41,36 @@ run() {  # run NAME COMMAND...: one table, logged
 }
 
 W=(--weights "$WEIGHTS")
-run pose16 affineformer eval pose --benchmark synthetic --methods "$ALL" --max-pairs 16 "${W[@]}" \
+Q=(--quiet)  # no progress bar in the logs
+run pose16 affineformer eval pose "${Q[@]}" --benchmark synthetic --methods "$ALL" --max-pairs 16 "${W[@]}" \
   --output "$OUT/pose16"
-run pose16-none affineformer eval pose --benchmark synthetic --methods affineformer --prewarp none \
+run pose16-none affineformer eval pose "${Q[@]}" --benchmark synthetic --methods affineformer --prewarp none \
   --max-pairs 16 "${W[@]}"
-run hom16 affineformer eval homography --benchmark synthetic --methods "$ALL" --max-pairs 16 "${W[@]}" \
+run hom16 affineformer eval homography "${Q[@]}" --benchmark synthetic --methods "$ALL" --max-pairs 16 "${W[@]}" \
   --output "$OUT/hom16"
-run hom16-none affineformer eval homography --benchmark synthetic --methods affineformer --prewarp none \
+run hom16-none affineformer eval homography "${Q[@]}" --benchmark synthetic --methods affineformer --prewarp none \
   --max-pairs 16 "${W[@]}"
-run held16 affineformer eval homography --benchmark synthetic --data-root "$HELDOUT" --methods "$ALL" \
+run held16 affineformer eval homography "${Q[@]}" --benchmark synthetic --data-root "$HELDOUT" --methods "$ALL" \
   --max-pairs 16 "${W[@]}" --output "$OUT/held16"
-run held16-none affineformer eval homography --benchmark synthetic --data-root "$HELDOUT" \
+run held16-none affineformer eval homography "${Q[@]}" --benchmark synthetic --data-root "$HELDOUT" \
   --methods affineformer --prewarp none --max-pairs 16 "${W[@]}"
-run real-test affineformer eval pose --benchmark real --split test --methods "$ALL" "${W[@]}" \
+run real-test affineformer eval pose "${Q[@]}" --benchmark real --split test --methods "$ALL" "${W[@]}" \
   --output "$OUT/real-test"
-run real-val affineformer eval pose --benchmark real --split val --methods "$ALL" "${W[@]}" \
+run real-val affineformer eval pose "${Q[@]}" --benchmark real --split val --methods "$ALL" "${W[@]}" \
   --output "$OUT/real-val"
 run epipolar-px-test python benchmarks/real_epipolar_px.py --split test \
   --methods affineformer,sift,disk+lightglue,aliked+lightglue "${W[@]}"
 run prewarp-vs-none python benchmarks/prewarp_vs_none.py --max-pairs 24 "${W[@]}" \
   --output "$OUT/prewarp-vs-none.json"
-run plaza48 affineformer eval pose --benchmark synthetic-plaza --methods "$ALL" --max-pairs 48 \
+run plaza48 affineformer eval pose "${Q[@]}" --benchmark synthetic-plaza --methods "$ALL" --max-pairs 48 \
   --cache-dir "$VALCACHE" "${W[@]}" --output "$OUT/plaza48"
-run plaza48-none affineformer eval pose --benchmark synthetic-plaza --methods affineformer --prewarp none \
+run plaza48-none affineformer eval pose "${Q[@]}" --benchmark synthetic-plaza --methods affineformer --prewarp none \
   --max-pairs 48 --cache-dir "$VALCACHE" "${W[@]}"
-run zoom24 affineformer eval homography --benchmark synthetic-zoom --methods "$ALL" --max-pairs 24 "${W[@]}" \
+run zoom24 affineformer eval homography "${Q[@]}" --benchmark synthetic-zoom --methods "$ALL" --max-pairs 24 "${W[@]}" \
   --output "$OUT/zoom24"
-run zoom24-search affineformer eval homography --benchmark synthetic-zoom --methods affineformer \
+run zoom24-search affineformer eval homography "${Q[@]}" --benchmark synthetic-zoom --methods affineformer \
   --scale search --max-pairs 24 "${W[@]}"
-run rot24 affineformer eval homography --benchmark synthetic-rotated --methods "$ALL" --max-pairs 24 \
+run rot24 affineformer eval homography "${Q[@]}" --benchmark synthetic-rotated --methods "$ALL" --max-pairs 24 \
   "${W[@]}" --output "$OUT/rot24"
-run rot24-search affineformer eval homography --benchmark synthetic-rotated --methods affineformer \
+run rot24-search affineformer eval homography "${Q[@]}" --benchmark synthetic-rotated --methods affineformer \
   --rotation search --max-pairs 24 "${W[@]}"
