@@ -50,23 +50,20 @@ def verdict(
     return ok, lines
 
 
-#: The AffineFormer options of :func:`affineformer.methods.build_method` a candidate may set (it
-#: ignores unknown names, so a misspelt one would silently judge the baseline against itself).
-MATCHER_OPTIONS = ("prewarp", "precision", "threshold", "min_confidence", "min_verified",
-                   "first_pass_scale", "rotation", "scale")
-
-
 def parse_options(items: list[str]) -> dict:
     """``["KEY=VALUE", ...]`` -> ``{KEY: VALUE}``, each value read as JSON where it parses (numbers,
     booleans, null), else kept as a string; a ValueError names an item without ``=`` or a key not in
-    :data:`MATCHER_OPTIONS`."""
+    :data:`affineformer.methods.AFFINEFORMER_OPTIONS` (``build_method`` ignores unknown names, so a
+    misspelt one would silently judge the baseline against itself)."""
+    from affineformer.methods import AFFINEFORMER_OPTIONS
+
     out = {}
     for item in items:
         key, sep, value = item.partition("=")
         if not sep or not key:
             raise ValueError(f"--candidate-option needs KEY=VALUE, got {item!r}")
-        if key not in MATCHER_OPTIONS:
-            known = ", ".join(MATCHER_OPTIONS)
+        if key not in AFFINEFORMER_OPTIONS:
+            known = ", ".join(AFFINEFORMER_OPTIONS)
             raise ValueError(f"--candidate-option: unknown matcher option {key!r} (one of {known})")
         try:
             out[key] = json.loads(value)

@@ -298,6 +298,15 @@ def test_validate_weights_candidate_options(load_script):
     with pytest.raises(ValueError, match="unknown matcher option 'min_confidance'"):
         mod.parse_options(["min_confidance=0.5"])
     assert mod.main(["x.safetensors", "--candidate-option", "bogus=1"]) == 2  # one line, no traceback
+    # the names it accepts are the matcher's own parameters
+    import inspect
+
+    from affineformer.methods import AFFINEFORMER_OPTIONS
+    from affineformer.methods.affineformer import AffineFormerMatcher
+
+    params = list(inspect.signature(AffineFormerMatcher.__init__).parameters)
+    assert params[:4] == ["self", "variant", "weights", "device"]
+    assert tuple(params[4:]) == AFFINEFORMER_OPTIONS
 
 
 def test_validation_benchmarks_need_the_training_photos(tmp_path, monkeypatch):

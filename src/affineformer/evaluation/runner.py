@@ -147,13 +147,14 @@ def _finite_or_none(x: float) -> float | None:
 def per_scene_auc(pairs: Sequence[str], errors: np.ndarray) -> dict[str, dict]:
     """Pose AUC per scene, for pair names ``"scene/..."``: ``{scene: {"pairs", "auc@5", "auc@10",
     "auc@20"}}`` (percent), scenes in first-seen order; empty when the names carry no scene."""
+    errors = np.asarray(errors, dtype=np.float64)
     groups: dict[str, list[int]] = {}
     for k, name in enumerate(pairs):
         if "/" in name:
             groups.setdefault(name.split("/", 1)[0], []).append(k)
     out = {}
     for scene, idx in groups.items():
-        aucs = metrics.error_auc(np.asarray(errors, dtype=np.float64)[idx], metrics.POSE_THRESHOLDS)
+        aucs = metrics.error_auc(errors[idx], metrics.POSE_THRESHOLDS)
         out[scene] = {"pairs": len(idx), **{f"auc@{t:g}": 100.0 * v for t, v in aucs.items()}}
     return out
 

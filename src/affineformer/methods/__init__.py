@@ -26,7 +26,14 @@ METHOD_NAMES = (
     "loftr",
 )
 
-__all__ = ["METHOD_NAMES", "MatchResult", "Method", "build_method"]
+#: The AffineFormer matcher options :func:`build_method` reads (besides ``variant``, ``weights`` and
+#: ``device``), in :class:`~affineformer.methods.affineformer.AffineFormerMatcher`'s order.
+AFFINEFORMER_OPTIONS = (
+    "prewarp", "precision", "threshold", "min_confidence", "min_verified", "first_pass_scale", "rotation",
+    "scale",
+)
+
+__all__ = ["AFFINEFORMER_OPTIONS", "METHOD_NAMES", "MatchResult", "Method", "build_method"]
 
 
 def build_method(name: str, **options: Any) -> Method:

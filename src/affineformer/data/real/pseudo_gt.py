@@ -285,14 +285,14 @@ def pose_spread(model: SceneModel, repeats: Sequence[dict[str, np.ndarray]]) -> 
     spread = {}
     for i in range(len(model.names)):
         for j in range(i + 1, len(model.names)):
-            worst = 0.0
+            worst, truth = 0.0, model.relative_pose(i, j)
             for poses in repeats:
                 a, b = poses.get(model.names[i]), poses.get(model.names[j])
                 if a is None or b is None:
                     worst = float("inf")
                     break
                 rel = b @ np.linalg.inv(a)
-                worst = max(worst, pose_error(model.relative_pose(i, j), rel[:3, :3], rel[:3, 3]))
+                worst = max(worst, pose_error(truth, rel[:3, :3], rel[:3, 3]))
             spread[(i, j)] = worst
     return spread
 
