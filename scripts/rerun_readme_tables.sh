@@ -8,6 +8,9 @@
 #   scripts/rerun_readme_tables.sh WEIGHTS OUT      # about 80 minutes on this project's 2-core CPU
 #   DRY=1 scripts/rerun_readme_tables.sh WEIGHTS OUT  # print the commands only
 #
+# Resumes: a table whose log in OUT ends with its wall-time line is finished and is not run again
+# (delete its log to rerun it). An interrupted table starts over.
+#
 # Needs the real benchmark (scripts/build_real_benchmark.py), the photos
 # (scripts/fetch_training_photos.py) and the learned baselines (README "Evaluation").
 # The SfM tables are not here: `reconstruct` matches with no confidence floor and applies its own.
@@ -30,6 +33,10 @@ mkdir -p "$OUT"
 run() {  # run NAME COMMAND...: one table, logged
   local name=$1
   shift
+  if [ -f "$OUT/$name.txt" ] && tail -n 1 "$OUT/$name.txt" | grep -Eq "^== $name: [0-9]+ s"; then
+    echo "$name: done ($OUT/$name.txt)"
+    return
+  fi
   if [ -n "${DRY:-}" ]; then
     echo "$name: $*"
     return

@@ -237,6 +237,37 @@ def test_weights_carry_validated_inference_defaults(tmp_path, light):
         set_inference_defaults(path, {"d_model": 64})
 
 
+@pytest.mark.parametrize(
+    "bad",
+    [{"match_threshold": 1.5}, {"fine_iterations": 0}, {"fine_iterations": 2.0}, {"prewarp": "projective"},
+     {"min_confidence": -0.1}, {"min_confidence": True}, {"min_verified_matches": -3},
+     {"confidence_calibration": [[0.1, 0.05], [0.2, 0.3]]}, {"confidence_calibration": [[0.1, 0.2], [0.2, 1.3]]},
+     {"confidence_calibration": [[0.1], [0.2]]}],
+)
+def test_inference_defaults_out_of_range_are_refused_on_write_and_read(tmp_path, light, bad):
+    """A weights file's inference defaults are range-checked like the caller's options: writing one
+    out of range is refused, and a file that carries one (written by other means) fails to load in one
+    line naming the setting; the shipped file's pass."""
+    import json
+
+    from safetensors.torch import save_file
+
+    from affineformer.weights import default_weights_path, read_inference_defaults, set_inference_defaults
+
+    key = next(iter(bad))
+    path = save_weights(light, tmp_path / "w.safetensors")
+    with pytest.raises(UserError, match=f"inference setting {key} must be"):
+        set_inference_defaults(path, bad)
+    raw = tmp_path / "raw.safetensors"
+    save_file({"x": torch.zeros(1)}, str(raw), metadata={"format": "affineformer", "inference": json.dumps(bad)})
+    with pytest.raises(UserError, match=f"raw.safetensors: inference setting {key} must be"):
+        read_inference_defaults(raw)
+    shipped = read_inference_defaults(default_weights_path("light"))
+    assert {"match_threshold", "prewarp", "confidence_calibration"} <= set(shipped)
+    set_inference_defaults(path, shipped)  # every shipped value is in range
+    assert read_inference_defaults(path) == shipped
+
+
 def test_tiny_images_are_rejected(light):
     with pytest.raises(ValueError, match="smaller than one 8x8"):
         light({"image0": torch.rand(1, 1, 6, 50), "image1": torch.rand(1, 1, 64, 64)})

@@ -319,7 +319,8 @@ def test_validation_benchmarks_need_the_training_photos(tmp_path, monkeypatch):
 
 def test_rerun_readme_tables_lists_every_table_with_the_given_weights(tmp_path):
     """scripts/rerun_readme_tables.sh (DRY=1 prints its commands): every two-view table of the README,
-    each with the weights it was given; a missing file is refused in one line."""
+    each with the weights it was given; a table whose log ends with its wall time is not run again;
+    a missing file is refused in one line."""
     import os
     import subprocess
     from pathlib import Path
@@ -333,6 +334,14 @@ def test_rerun_readme_tables_lists_every_table_with_the_given_weights(tmp_path):
                      "real-val", "epipolar-px-test", "prewarp-vs-none", "plaza48", "plaza48-none", "zoom24",
                      "zoom24-search", "rot24", "rot24-search"]
     assert all("--weights W.safetensors" in line for line in out)
+    done = tmp_path / "o"
+    done.mkdir(exist_ok=True)
+    (done / "pose16.txt").write_text("== pose16: affineformer eval ...\n...\n== pose16: 301 s (16:30 UTC)\n")
+    (done / "hom16.txt").write_text("== hom16: affineformer eval ...\nreal-val:  75%|\n")  # interrupted
+    again = subprocess.run(["bash", str(script), "W.safetensors", str(done)], env=env,
+                           capture_output=True, text=True, check=True).stdout.splitlines()
+    assert again[0] == f"pose16: done ({done}/pose16.txt)"
+    assert all("--weights W.safetensors" in line for line in again[1:]) and again[2].startswith("hom16: ")
     env.pop("DRY")
     bad = subprocess.run(["bash", str(script), str(tmp_path / "missing.safetensors"), str(tmp_path / "o")],
                          env=env, capture_output=True, text=True)

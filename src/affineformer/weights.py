@@ -123,10 +123,48 @@ def save_weights(
 
 
 def _check_inference(values: dict, path) -> dict:
+    """``values`` if every key is an inference field and every value lies in its range (the ranges the
+    matcher and :class:`~affineformer.model.ModelConfig` accept), else :class:`UserError` naming it."""
+    from .inference import PREWARP_MODES  # the package init is light (no torch)
+
     unknown = sorted(set(values) - set(INFERENCE_FIELDS))
     if unknown:
         raise UserError(f"{path}: unknown inference setting(s) {', '.join(unknown)}")
+
+    def number(v) -> bool:
+        return isinstance(v, int | float) and not isinstance(v, bool)
+
+    def integer(v) -> bool:
+        return isinstance(v, int) and not isinstance(v, bool)
+
+    checks = {
+        "match_threshold": (lambda v: number(v) and 0.0 <= v < 1.0, "a number in [0, 1)"),
+        "fine_iterations": (lambda v: integer(v) and v >= 1, "an integer >= 1"),
+        "prewarp": (lambda v: v in PREWARP_MODES, f"one of {', '.join(PREWARP_MODES)}"),
+        "min_confidence": (lambda v: number(v) and 0.0 <= v <= 1.0, "a number in [0, 1]"),
+        "min_verified_matches": (lambda v: integer(v) and v >= 0, "an integer >= 0"),
+        "confidence_calibration": (_valid_calibration, "two equal-length non-decreasing lists of knots "
+                                   "(scores, shares in [0, 1])"),
+    }
+    for key, value in values.items():
+        ok, expected = checks[key]
+        if not ok(value):
+            raise UserError(f"{path}: inference setting {key} must be {expected}, got {value!r:.60}")
     return dict(values)
+
+
+def _valid_calibration(knots) -> bool:
+    """A stored confidence calibration (:mod:`affineformer.inference.calibration`): ``[x, y]``, at least
+    two knots, ``x`` and ``y`` non-decreasing, ``y`` in [0, 1]."""
+    if not (isinstance(knots, list | tuple) and len(knots) == 2):
+        return False
+    x, y = knots
+    if not (isinstance(x, list | tuple) and isinstance(y, list | tuple) and len(x) == len(y) >= 2):
+        return False
+    if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in (*x, *y)):
+        return False
+    rising = all(a <= b for a, b in zip(x, x[1:])) and all(a <= b for a, b in zip(y, y[1:]))
+    return rising and 0.0 <= y[0] and y[-1] <= 1.0
 
 
 def read_inference_defaults(path: str | os.PathLike) -> dict:
