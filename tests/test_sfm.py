@@ -357,6 +357,41 @@ def test_a_failing_matching_process_stops_the_run_with_its_reason(tmp_path):
     assert resumed == (10 - len(cached), len(cached))
 
 
+def _write_and_hold(path, ready, handler: bool) -> None:
+    """In a child process: start an atomic write of ``path`` and wait inside it until stopped."""
+    import time
+
+    from affineformer.io import atomic_output
+    from affineformer.sfm import pipeline
+
+    if handler:
+        pipeline._exit_on_sigterm()
+    with atomic_output(path):
+        ready.set()
+        time.sleep(60)
+
+
+@pytest.mark.parametrize("handler", [True, False])
+def test_a_worker_stopped_while_it_writes_leaves_no_temporary_file(tmp_path, handler):
+    """match_in_processes stops the other workers when one fails (terminate: SIGTERM). A worker with
+    the SIGTERM handler of its workers removes the file it was writing; without it (the control) the
+    temporary file stays, which is what made the failure test above flaky under load."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    ready = ctx.Event()
+    proc = ctx.Process(target=_write_and_hold, args=(tmp_path / "pair.npz", ready, handler))
+    proc.start()
+    assert ready.wait(60)
+    proc.terminate()
+    proc.join(30)
+    left = [p.name for p in tmp_path.iterdir()]
+    if handler:
+        assert proc.exitcode == 143 and left == []
+    else:
+        assert proc.exitcode == -15 and len(left) == 1 and left[0].startswith(".pair.npz.")
+
+
 def test_cache_resume_and_missing(tmp_path):
     calls = []
 

@@ -124,10 +124,23 @@ def contiguous_chunks(items: Sequence, n: int) -> list[list]:
     return out
 
 
+def _exit_on_sigterm() -> None:
+    """Turn SIGTERM into :class:`SystemExit` in this process, so that ``finally`` blocks run when the
+    parent stops it: a worker stopped while it writes a cache file removes its temporary file
+    (:func:`affineformer.io.atomic_output`) instead of leaving it in the cache folder."""
+    import signal
+
+    def stop(signum, frame):
+        raise SystemExit(128 + signum)
+
+    signal.signal(signal.SIGTERM, stop)
+
+
 def _match_worker(match_fn: MatchFn, pairs: list[Pair], cache_dir: Path, settings: str, threads: int,
                   queue) -> None:
     """One worker of :func:`match_in_processes`: match and cache ``pairs``, reporting each pair done
     (``("done", None)``), a failure (``("error", one line)``), and its end (``("exit", None)``)."""
+    _exit_on_sigterm()
     import torch
 
     torch.set_num_threads(threads)
