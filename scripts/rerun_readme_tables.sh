@@ -5,7 +5,7 @@
 # new defaults into a copy, run this on the copy, update README and docs/weights.md from the logs,
 # then copy the file into the package.
 #
-#   scripts/rerun_readme_tables.sh WEIGHTS OUT      # about 80 minutes on this project's 2-core CPU
+#   scripts/rerun_readme_tables.sh WEIGHTS OUT      # about 60 minutes on this project's 2-core CPU (2026-12-24)
 #   DRY=1 scripts/rerun_readme_tables.sh WEIGHTS OUT  # print the commands only
 #
 # Resumes: a table whose log in OUT ends with its wall-time line is finished and is not run again
@@ -66,6 +66,8 @@ run real-test affineformer eval pose "${Q[@]}" --benchmark real --split test --m
 run real-val affineformer eval pose "${Q[@]}" --benchmark real --split val --methods "$ALL" "${W[@]}" \
   --output "$OUT/real-val"
 run epipolar-px-test python benchmarks/real_epipolar_px.py --split test \
+  --methods affineformer,sift,disk+lightglue,aliked+lightglue "${W[@]}"
+run epipolar-px-val python benchmarks/real_epipolar_px.py --split val \
   --methods affineformer,sift,disk+lightglue,aliked+lightglue "${W[@]}"
 run prewarp-vs-none python benchmarks/prewarp_vs_none.py --max-pairs 24 "${W[@]}" \
   --output "$OUT/prewarp-vs-none.json"

@@ -379,24 +379,26 @@ def test_calibration_maps_the_confidence_and_min_confidence_keeps_the_surer_matc
 
 def test_min_confidence_default_comes_from_the_weights_file(pair, tmp_path):
     """A weights file may carry a validated confidence floor (inference field ``min_confidence``): the
-    matcher applies it unless told otherwise; the shipped file has none today."""
+    matcher applies it unless told otherwise. The shipped file carries 0.8 (docs/design.md "Real
+    footage in training", round 15); a copy with another floor shows the file's value is what applies."""
     import shutil
 
     from affineformer.weights import default_weights_path, read_inference_defaults, set_inference_defaults
 
     shipped = default_weights_path("light")
-    assert "min_confidence" not in read_inference_defaults(shipped)
+    assert read_inference_defaults(shipped)["min_confidence"] == 0.8
     common = {"variant": "light", "device": "cpu", "threshold": 0.0, "min_verified": 0, "prewarp": "none"}
-    assert Matcher(weights="default", **common).min_confidence == 0.0
-    raw = Matcher(weights="default", **common).match(*pair)
+    assert Matcher(weights="default", **common).min_confidence == 0.8
+    raw = Matcher(weights="default", min_confidence=0.0, **common).match(*pair)  # the caller's wins
     # a floor inside this pair's range (its top knot saturates, so not the median): it has work to do
     floor = round(0.5 * float(raw.confidence.min() + raw.confidence.max()), 3)
+    assert floor != 0.8
     path = tmp_path / "floored.safetensors"
     shutil.copy(shipped, path)
     set_inference_defaults(path, {**read_inference_defaults(shipped), "min_confidence": floor})
     floored = Matcher(weights=str(path), **common)
     assert floored.min_confidence == floor
-    assert Matcher(weights=str(path), min_confidence=0.0, **common).min_confidence == 0.0  # the caller's wins
+    assert Matcher(weights=str(path), min_confidence=0.0, **common).min_confidence == 0.0
     kept = floored.match(*pair)
     expected = raw.confidence >= floor
     assert 0 < int(expected.sum()) < len(raw)

@@ -241,7 +241,8 @@ def test_weights_carry_validated_inference_defaults(tmp_path, light):
     "bad",
     [{"match_threshold": 1.5}, {"fine_iterations": 0}, {"fine_iterations": 2.0}, {"prewarp": "projective"},
      {"min_confidence": -0.1}, {"min_confidence": True}, {"min_verified_matches": -3},
-     {"confidence_calibration": [[0.1, 0.05], [0.2, 0.3]]}, {"confidence_calibration": [[0.1, 0.2], [0.2, 1.3]]},
+     {"confidence_calibration": [[0.1, 0.05], [0.2, 0.3]]},
+     {"confidence_calibration": [[0.1, 0.2], [0.2, 1.3]]},
      {"confidence_calibration": [[0.1], [0.2]]}],
 )
 def test_inference_defaults_out_of_range_are_refused_on_write_and_read(tmp_path, light, bad):
@@ -259,7 +260,8 @@ def test_inference_defaults_out_of_range_are_refused_on_write_and_read(tmp_path,
     with pytest.raises(UserError, match=f"inference setting {key} must be"):
         set_inference_defaults(path, bad)
     raw = tmp_path / "raw.safetensors"
-    save_file({"x": torch.zeros(1)}, str(raw), metadata={"format": "affineformer", "inference": json.dumps(bad)})
+    meta = {"format": "affineformer", "inference": json.dumps(bad)}
+    save_file({"x": torch.zeros(1)}, str(raw), metadata=meta)
     with pytest.raises(UserError, match=f"raw.safetensors: inference setting {key} must be"):
         read_inference_defaults(raw)
     shipped = read_inference_defaults(default_weights_path("light"))

@@ -331,7 +331,8 @@ def test_rerun_readme_tables_lists_every_table_with_the_given_weights(tmp_path):
                          capture_output=True, text=True, check=True).stdout.splitlines()
     names = [line.split(":", 1)[0] for line in out]
     assert names == ["pose16", "pose16-none", "hom16", "hom16-none", "held16", "held16-none", "real-test",
-                     "real-val", "epipolar-px-test", "prewarp-vs-none", "plaza48", "plaza48-none", "zoom24",
+                     "real-val", "epipolar-px-test",
+                     "epipolar-px-val", "prewarp-vs-none", "plaza48", "plaza48-none", "zoom24",
                      "zoom24-search", "rot24", "rot24-search"]
     assert all("--weights W.safetensors" in line for line in out)
     done = tmp_path / "o"
