@@ -163,7 +163,9 @@ def _valid_calibration(knots) -> bool:
         return False
     if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in (*x, *y)):
         return False
-    rising = all(a <= b for a, b in zip(x, x[1:])) and all(a <= b for a, b in zip(y, y[1:]))
+    rising = all(a <= b for a, b in zip(x[:-1], x[1:], strict=True)) and all(
+        a <= b for a, b in zip(y[:-1], y[1:], strict=True)
+    )
     return rising and 0.0 <= y[0] and y[-1] <= 1.0
 
 
