@@ -13,6 +13,10 @@ decides: the candidate wins if its real-val pose AUC@10 is at least ``--min-gain
 its rendered pose AUC@10 at most ``--pose-slack`` (2.0) lower and its photo-homography AUC@3px at
 most ``--homography-slack`` (1.0) lower. Exit status 0 either way; the verdict is the last line.
 
+A candidate of another variant (``full`` against the shipped ``light``, from its file's config)
+keeps its own inference defaults, since the baseline's are fitted to another network (a file without
+any runs with the paper's settings).
+
 An inference round judges a matcher option instead of new tensors: ``--candidate-option KEY=VALUE``
 (repeatable; for example ``min_confidence=0.5``) builds the candidate with that option of
 :func:`affineformer.methods.build_method`, and the candidate file may be the baseline itself.
@@ -97,7 +101,12 @@ def main(argv: list[str] | None = None) -> int:
     from affineformer.errors import UserError
     from affineformer.evaluation.benchmarks import evaluate_validation, validation_benchmarks
     from affineformer.methods import build_method
-    from affineformer.weights import default_weights_path, read_inference_defaults, set_inference_defaults
+    from affineformer.weights import (
+        default_weights_path,
+        read_inference_defaults,
+        read_variant,
+        set_inference_defaults,
+    )
 
     try:
         baseline = Path(args.baseline) if args.baseline else default_weights_path("light")
@@ -105,20 +114,26 @@ def main(argv: list[str] | None = None) -> int:
         if not candidate.is_file():
             raise UserError(f"candidate weights not found: {candidate}")
         inference = read_inference_defaults(baseline)
-        if read_inference_defaults(candidate) != inference:
+        variants = {label: read_variant(path) or "light"
+                    for label, path in (("baseline", baseline), ("candidate", candidate))}
+        if variants["candidate"] != variants["baseline"]:
+            print(f"the candidate is a {variants['candidate']} file: it keeps its own inference defaults "
+                  + str({k: v for k, v in read_inference_defaults(candidate).items()
+                         if k != "confidence_calibration"}))
+        elif read_inference_defaults(candidate) != inference:
             set_inference_defaults(candidate, inference)
             print(f"wrote the baseline's inference defaults into {candidate}")
         benches = validation_benchmarks(args.pose_pairs, args.homography_pairs, False, args.cache_dir,
                                         seed=args.stream)
         methods = []
         for label, path, extra in (("baseline", baseline, {}), ("candidate", candidate, options)):
-            m = build_method("affineformer", weights=str(path), **extra)
+            m = build_method("affineformer", variant=variants[label], weights=str(path), **extra)
             m.name = label
             methods.append(m)
     except UserError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    print(f"baseline {baseline}\ncandidate {candidate}\ninference defaults (both): "
+    print(f"baseline {baseline}\ncandidate {candidate}\ninference defaults (baseline): "
           + ", ".join(f"{k}={v}" for k, v in inference.items() if k != "confidence_calibration")
           + (f"\ncandidate options: {options}" if options else ""), flush=True)
     results = evaluate_validation(benches, methods)

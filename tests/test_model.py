@@ -173,6 +173,17 @@ def test_weights_roundtrip_fp16_and_errors(tmp_path, light):
         build_model("light", weights=tmp_path / "missing.safetensors")
 
 
+def test_read_variant_names_the_network_a_file_was_saved_for(tmp_path, light):
+    from affineformer.weights import read_variant
+
+    assert read_variant(save_weights(light, tmp_path / "l.safetensors")) == "light"
+    full = build_model("full", weights=None)
+    assert read_variant(save_weights(full, tmp_path / "f.safetensors")) == "full"
+    torch.save(light.state_dict(), tmp_path / "l.ckpt")
+    assert read_variant(tmp_path / "l.ckpt") is None
+    assert read_variant(tmp_path / "missing.safetensors") is None
+
+
 def test_refinement_iterations_recentre_the_target_window(light):
     """``fine_iterations`` = 2 is the refiner applied twice, the second time on windows centred on the
     first estimate; 1 is the single pass."""

@@ -244,6 +244,20 @@ def interpolate_weights(
     return _write_safetensors(mixed, meta, Path(output))
 
 
+def read_variant(path: str | os.PathLike) -> str | None:
+    """The model variant ("light", "full") a ``.safetensors`` file was saved for (its config
+    metadata); None for other files or a file without it."""
+    path = Path(path)
+    if path.suffix != ".safetensors" or not path.is_file():
+        return None
+    _, meta = _read_safetensors(path, tensors=False)
+    try:
+        variant = json.loads(meta.get("config", "{}")).get("variant")
+    except (ValueError, AttributeError):
+        return None
+    return variant if isinstance(variant, str) else None
+
+
 def read_state_dict(path: str | os.PathLike) -> tuple[dict[str, torch.Tensor], dict]:
     """State dict and config dict (may be empty) of a ``.safetensors`` file or a torch/Lightning ckpt."""
     path = Path(path)
