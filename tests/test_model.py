@@ -184,6 +184,25 @@ def test_read_variant_names_the_network_a_file_was_saved_for(tmp_path, light):
     assert read_variant(tmp_path / "missing.safetensors") is None
 
 
+def test_a_caveat_in_the_file_is_printed_when_it_loads(tmp_path, light):
+    """A weights file may carry a caveat (an early training stage): build_model warns with it, every
+    time the file loads; without one it loads silently."""
+    import warnings
+
+    from affineformer.weights import read_caveat, set_caveat
+
+    path = save_weights(light, tmp_path / "w.safetensors")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        build_model("light", weights=path)  # no caveat, no warning
+    set_caveat(path, "an early training stage, below the shipped light file")
+    assert read_caveat(path) == "an early training stage, below the shipped light file"
+    with pytest.warns(UserWarning, match="w.safetensors: an early training stage"):
+        build_model("light", weights=path)
+    set_caveat(path, None)
+    assert read_caveat(path) is None
+
+
 def test_refinement_iterations_recentre_the_target_window(light):
     """``fine_iterations`` = 2 is the refiner applied twice, the second time on windows centred on the
     first estimate; 1 is the single pass."""

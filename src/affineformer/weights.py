@@ -87,7 +87,32 @@ def build_model(variant: str = "light", weights: str | os.PathLike | None = "def
     model = AffineFormer(model_config(variant, **settings))
     if path is not None:
         load_weights(model, path)
+        caveat = read_caveat(path)
+        if caveat:
+            warnings.warn(f"{Path(path).name}: {caveat}", stacklevel=2)
     return model.eval()
+
+
+def read_caveat(path: str | os.PathLike) -> str | None:
+    """The caveat a ``.safetensors`` file carries (metadata "caveat", e.g. "an early training stage,
+    below the light variant"), which :func:`build_model` prints as a warning; None without one."""
+    path = Path(path)
+    if path.suffix != ".safetensors" or not path.is_file():
+        return None
+    _, meta = _read_safetensors(path, tensors=False)
+    return meta.get("caveat") or None
+
+
+def set_caveat(path: str | os.PathLike, caveat: str | None) -> Path:
+    """Rewrite the ``.safetensors`` file at ``path`` with ``caveat`` (None or "": without one)."""
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"weights file not found: {path}")
+    state, meta = _read_safetensors(path)
+    meta.pop("caveat", None)
+    if caveat:
+        meta["caveat"] = str(caveat)
+    return _write_safetensors(state, meta, path)
 
 
 def matcher_fields(defaults: dict) -> dict:
