@@ -1190,8 +1190,8 @@ def test_reconstruct_turns_the_overlap_check_off_unless_asked(tmp_path):
 
 def test_reconstruct_has_its_own_confidence_floor():
     """docs/design.md "SfM defaults": ``reconstruct`` keeps matches of calibrated confidence 0.8 or
-    more unless told otherwise; ``match`` takes the weights' validated floor (None here; the shipped
-    file has none, tests/test_matcher.py)."""
+    more unless told otherwise; ``match`` takes the weights' validated floor (None here: the file's
+    value applies, 0.8 for the shipped file, tests/test_matcher.py)."""
     from affineformer import cli
     from affineformer.commands.reconstruct import MIN_CONFIDENCE
 

@@ -96,11 +96,7 @@ def build_model(variant: str = "light", weights: str | os.PathLike | None = "def
 def read_caveat(path: str | os.PathLike) -> str | None:
     """The caveat a ``.safetensors`` file carries (metadata "caveat", e.g. "an early training stage,
     below the light variant"), which :func:`build_model` prints as a warning; None without one."""
-    path = Path(path)
-    if path.suffix != ".safetensors" or not path.is_file():
-        return None
-    _, meta = _read_safetensors(path, tensors=False)
-    return meta.get("caveat") or None
+    return _read_metadata(path).get("caveat") or None
 
 
 def set_caveat(path: str | os.PathLike, caveat: str | None) -> Path:
@@ -196,15 +192,21 @@ def _valid_calibration(knots) -> bool:
 
 def read_inference_defaults(path: str | os.PathLike) -> dict:
     """The validated inference defaults stored in a ``.safetensors`` file ({} when it has none)."""
-    path = Path(path)
-    if path.suffix != ".safetensors" or not path.is_file():
-        return {}
     try:
-        _, meta = _read_safetensors(path, tensors=False)
+        meta = _read_metadata(path)
         values = json.loads(meta["inference"]) if "inference" in meta else {}
     except (UserError, ValueError):  # an unreadable file gets its one-line error from read_state_dict
         return {}
     return _check_inference(values, path) if isinstance(values, dict) else {}
+
+
+def _read_metadata(path: str | os.PathLike) -> dict:
+    """The metadata of a ``.safetensors`` file ({} for other files and missing ones; UserError if
+    corrupt)."""
+    path = Path(path)
+    if path.suffix != ".safetensors" or not path.is_file():
+        return {}
+    return _read_safetensors(path, tensors=False)[1]
 
 
 def set_inference_defaults(path: str | os.PathLike, inference: dict) -> Path:
@@ -272,12 +274,8 @@ def interpolate_weights(
 def read_variant(path: str | os.PathLike) -> str | None:
     """The model variant ("light", "full") a ``.safetensors`` file was saved for (its config
     metadata); None for other files or a file without it."""
-    path = Path(path)
-    if path.suffix != ".safetensors" or not path.is_file():
-        return None
-    _, meta = _read_safetensors(path, tensors=False)
     try:
-        variant = json.loads(meta.get("config", "{}")).get("variant")
+        variant = json.loads(_read_metadata(path).get("config", "{}")).get("variant")
     except (ValueError, AttributeError):
         return None
     return variant if isinstance(variant, str) else None
