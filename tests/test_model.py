@@ -391,3 +391,64 @@ def test_interpolate_weights_known_answers(tmp_path):
     with pytest.raises(UserError, match="different networks"):
         interpolate_weights(a, save_weights(AffineFormer(model_config("full")), tmp_path / "f.safetensors"),
                             0.5, tmp_path / "x.safetensors")
+
+
+@pytest.mark.parametrize(
+    ("key", "bad", "caller"),
+    [("match_threshold", 1.5, lambda v: model_config("light", match_threshold=v)),
+     ("fine_iterations", 0, lambda v: model_config("light", fine_iterations=v)),
+     ("match_threshold", 1.5, "threshold"), ("prewarp", "projective", "prewarp"),
+     ("min_confidence", 1.2, "min_confidence"), ("min_verified_matches", -3, "min_verified")],
+)
+def test_a_caller_and_a_weights_file_share_one_range_per_inference_option(tmp_path, light, key, bad, caller):
+    """One table of ranges (affineformer.inference.options) serves a weights file's inference defaults,
+    the model config and the matcher: the same bad value is refused by both with the same range text,
+    and a value inside the range is accepted by both."""
+    from affineformer.inference import Matcher
+    from affineformer.inference.options import RANGES
+    from affineformer.weights import set_inference_defaults
+
+    expected = RANGES[key][1]
+    path = save_weights(light, tmp_path / "w.safetensors")
+    with pytest.raises(UserError) as from_file:
+        set_inference_defaults(path, {key: bad})
+    if callable(caller):
+        with pytest.raises(UserError) as from_caller:
+            caller(bad)
+    else:
+        with pytest.raises(UserError) as from_caller:
+            Matcher(weights=None, **{caller: bad})
+    assert f"inference setting {key} must be {expected}, got" in str(from_file.value)
+    assert f" must be {expected}, got {bad!r}" in str(from_caller.value)
+    good = {"match_threshold": 0.3, "fine_iterations": 2, "prewarp": "affine", "min_confidence": 0.5,
+            "min_verified_matches": 4}[key]
+    set_inference_defaults(path, {key: good})
+    if callable(caller):
+        caller(good)
+    else:
+        assert Matcher(weights=None, **{caller: good}) is not None
+
+
+def test_build_model_reads_a_weights_file_once_for_tensors_defaults_and_caveat(tmp_path, light, monkeypatch):
+    """``build_model`` takes the tensors, the inference defaults and the caveat from one read of the
+    file (it read the header three times before), and still applies all three."""
+    import affineformer.weights as weights_module
+    from affineformer.weights import set_caveat
+
+    path = save_weights(light, tmp_path / "w.safetensors", inference={"match_threshold": 0.07})
+    set_caveat(path, "an early stage")
+    reads = []
+    real = weights_module._read_safetensors
+
+    def counted(p, tensors=True):
+        reads.append(p)
+        return real(p, tensors)
+
+    monkeypatch.setattr(weights_module, "_read_safetensors", counted)
+    with pytest.warns(UserWarning, match="w.safetensors: an early stage"):
+        model = build_model("light", weights=path)
+    assert len(reads) == 1
+    assert model.config.match_threshold == 0.07
+    for name, tensor in light.state_dict().items():
+        if tensor.is_floating_point():
+            assert torch.allclose(model.state_dict()[name].float(), tensor.half().float()), name

@@ -82,14 +82,14 @@ def build_model(variant: str = "light", weights: str | os.PathLike | None = "def
     from .model import AffineFormer, model_config
 
     path = resolve_weights(variant, weights)
-    defaults = read_inference_defaults(path) if path is not None else {}
+    state, cfg, meta = _read_weights(path) if path is not None else (None, {}, {})  # one read
+    defaults = _inference_from_metadata(meta, path)
     settings = {**{k: v for k, v in defaults.items() if k in NETWORK_INFERENCE_FIELDS}, **overrides}
     model = AffineFormer(model_config(variant, **settings))
     if path is not None:
-        load_weights(model, path)
-        caveat = read_caveat(path)
-        if caveat:
-            warnings.warn(f"{Path(path).name}: {caveat}", stacklevel=2)
+        _load_state(model, state, cfg, path)
+        if meta.get("caveat"):
+            warnings.warn(f"{Path(path).name}: {meta['caveat']}", stacklevel=2)
     return model.eval()
 
 
@@ -144,58 +144,33 @@ def save_weights(
 
 
 def _check_inference(values: dict, path) -> dict:
-    """``values`` if every key is an inference field and every value lies in its range (the ranges the
-    matcher and :class:`~affineformer.model.ModelConfig` accept), else :class:`UserError` naming it."""
-    from .inference import PREWARP_MODES  # the package init is light (no torch)
+    """``values`` if every key is an inference field and every value lies in its range (the ranges of
+    :mod:`affineformer.inference.options`, which the matcher and the model config check too), else
+    :class:`UserError` naming the file and the setting."""
+    from .inference.options import check_option  # light: no torch
 
     unknown = sorted(set(values) - set(INFERENCE_FIELDS))
     if unknown:
         raise UserError(f"{path}: unknown inference setting(s) {', '.join(unknown)}")
-
-    def number(v) -> bool:
-        return isinstance(v, int | float) and not isinstance(v, bool)
-
-    def integer(v) -> bool:
-        return isinstance(v, int) and not isinstance(v, bool)
-
-    checks = {
-        "match_threshold": (lambda v: number(v) and 0.0 <= v < 1.0, "a number in [0, 1)"),
-        "fine_iterations": (lambda v: integer(v) and v >= 1, "an integer >= 1"),
-        "prewarp": (lambda v: v in PREWARP_MODES, f"one of {', '.join(PREWARP_MODES)}"),
-        "min_confidence": (lambda v: number(v) and 0.0 <= v <= 1.0, "a number in [0, 1]"),
-        "min_verified_matches": (lambda v: integer(v) and v >= 0, "an integer >= 0"),
-        "confidence_calibration": (_valid_calibration, "two equal-length non-decreasing lists of knots "
-                                   "(scores, shares in [0, 1])"),
-    }
     for key, value in values.items():
-        ok, expected = checks[key]
-        if not ok(value):
-            raise UserError(f"{path}: inference setting {key} must be {expected}, got {value!r:.60}")
+        check_option(key, value, f"{path}: inference setting {key}")
     return dict(values)
-
-
-def _valid_calibration(knots) -> bool:
-    """A stored confidence calibration (:mod:`affineformer.inference.calibration`): ``[x, y]``, at least
-    two knots, ``x`` and ``y`` non-decreasing, ``y`` in [0, 1]."""
-    if not (isinstance(knots, list | tuple) and len(knots) == 2):
-        return False
-    x, y = knots
-    if not (isinstance(x, list | tuple) and isinstance(y, list | tuple) and len(x) == len(y) >= 2):
-        return False
-    if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in (*x, *y)):
-        return False
-    rising = all(a <= b for a, b in zip(x[:-1], x[1:], strict=True)) and all(
-        a <= b for a, b in zip(y[:-1], y[1:], strict=True)
-    )
-    return rising and 0.0 <= y[0] and y[-1] <= 1.0
 
 
 def read_inference_defaults(path: str | os.PathLike) -> dict:
     """The validated inference defaults stored in a ``.safetensors`` file ({} when it has none)."""
     try:
         meta = _read_metadata(path)
+    except UserError:  # an unreadable file gets its one-line error from read_state_dict
+        return {}
+    return _inference_from_metadata(meta, path)
+
+
+def _inference_from_metadata(meta: dict, path) -> dict:
+    """The validated inference defaults in a file's metadata ``meta`` ({} without them)."""
+    try:
         values = json.loads(meta["inference"]) if "inference" in meta else {}
-    except (UserError, ValueError):  # an unreadable file gets its one-line error from read_state_dict
+    except ValueError:
         return {}
     return _check_inference(values, path) if isinstance(values, dict) else {}
 
@@ -283,13 +258,19 @@ def read_variant(path: str | os.PathLike) -> str | None:
 
 def read_state_dict(path: str | os.PathLike) -> tuple[dict[str, torch.Tensor], dict]:
     """State dict and config dict (may be empty) of a ``.safetensors`` file or a torch/Lightning ckpt."""
+    state, cfg, _ = _read_weights(path)
+    return state, cfg
+
+
+def _read_weights(path: str | os.PathLike) -> tuple[dict[str, torch.Tensor], dict, dict]:
+    """:func:`read_state_dict`'s state dict and config, and the file's metadata ({} for a checkpoint)."""
     path = Path(path)
     if not path.is_file():
         raise UserError(f"weights file not found: {path}")
     if path.suffix == ".safetensors":
         state, meta = _read_safetensors(path)
         cfg = json.loads(meta["config"]) if "config" in meta else {}
-        return state, cfg
+        return state, cfg, meta
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:
@@ -305,15 +286,19 @@ def read_state_dict(path: str | os.PathLike) -> tuple[dict[str, torch.Tensor], d
         obj = {
             k.removeprefix("model."): v for k, v in obj["state_dict"].items() if k.startswith("model.")
         } or obj["state_dict"]
-        return obj, cfg
+        return obj, cfg, {}
     if not isinstance(obj, dict):
         raise UserError(f"cannot read weights file {path}: unexpected content")
-    return obj, {}
+    return obj, {}, {}
 
 
 def load_weights(model: torch.nn.Module, path: str | os.PathLike) -> None:
     """Load weights into ``model`` (cast to its dtype); clear one-line errors on any mismatch."""
-    state, cfg = read_state_dict(path)
+    _load_state(model, *read_state_dict(path), path)
+
+
+def _load_state(model: torch.nn.Module, state: dict, cfg: dict, path) -> None:
+    """:func:`load_weights` on a state dict and config already read from ``path``."""
     mine = model.config.to_dict()
     diff = [k for k in ARCH_FIELDS if k in cfg and cfg[k] != mine[k]]
     if diff:

@@ -26,7 +26,7 @@ import numpy as np
 from .. import ransac
 from ..errors import UserError
 from ..io import LoadedImage, atomic_output, load_image, network_to_original
-from . import PREWARP_MODES
+from .options import check_option
 
 logger = logging.getLogger(__name__)
 
@@ -219,12 +219,16 @@ class Matcher:
 
         if max_size is not None and max_size != 0 and max_size < 8:
             raise UserError(f"max_size must be 0 (no resizing) or at least 8 px, got {max_size}")
-        if prewarp is not None and prewarp not in PREWARP_MODES:
-            raise UserError(f"prewarp must be one of {', '.join(PREWARP_MODES)}, got {prewarp!r}")
+        # the options a weights file may also store: one range each (affineformer.inference.options)
+        for key, value, label in (
+            ("prewarp", prewarp, "prewarp"),
+            ("min_confidence", min_confidence, "min_confidence"),
+            ("min_verified_matches", min_verified, "min_verified"),
+        ):
+            if value is not None:
+                check_option(key, value, label)
         if not 0.0 < float(first_pass_scale) <= 1.0:
             raise UserError(f"first_pass_scale must lie in (0, 1], got {first_pass_scale}")
-        if min_confidence is not None and not 0.0 <= float(min_confidence) <= 1.0:
-            raise UserError(f"min_confidence must lie in [0, 1], got {min_confidence}")
         from .onnx_backend import BACKENDS
 
         if backend not in BACKENDS:
@@ -271,8 +275,6 @@ class Matcher:
         if min_verified is None:
             min_verified = defaults.get("min_verified_matches", 0)
         self.min_verified = int(min_verified)
-        if self.min_verified < 0:
-            raise UserError(f"min_verified must be at least 0, got {min_verified}")
         self.first_pass_scale = float(first_pass_scale)
         if rotation not in ROTATION_MODES:
             raise UserError(f"rotation must be one of {', '.join(ROTATION_MODES)}, got {rotation!r}")

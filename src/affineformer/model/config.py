@@ -12,6 +12,7 @@ import dataclasses
 from dataclasses import dataclass
 
 from ..errors import UserError
+from ..inference.options import check_option
 
 
 @dataclass(frozen=True)
@@ -67,10 +68,8 @@ class ModelConfig:
         if unknown:
             raise UserError(f"unknown model option(s): {', '.join(unknown)}")
         out = dataclasses.replace(self, **overrides)
-        if not (isinstance(out.fine_iterations, int) and out.fine_iterations >= 1):
-            raise UserError(f"fine_iterations must be an integer >= 1, got {out.fine_iterations!r}")
-        if not 0.0 <= out.match_threshold < 1.0:
-            raise UserError(f"match_threshold must lie in [0, 1), got {out.match_threshold!r}")
+        for key in ("fine_iterations", "match_threshold"):  # the inference options a file may store
+            check_option(key, getattr(out, key))
         return out
 
     def to_dict(self) -> dict:
