@@ -13,7 +13,9 @@ Offline-friendly: everything comes from Debian packages (``apt-get download``) a
 5. writes ``CACHE/manifest.json`` (one entry per file: source package, version, licence,
    copyright holder, original path, sha256 of original and output, split) and
    ``CACHE/train.txt`` / ``CACHE/heldout.txt``, and ``CACHE/train-permissive.txt`` (the training split
-   without copyleft licences, used for the shipped weights).
+   without copyleft licences, used for the shipped weights), all of collection v1; a later
+   collection (``Source.collection``, e.g. "v2": mvtb-data) gets ``CACHE/v2-train.txt`` /
+   ``CACHE/v2-heldout.txt`` instead, so the v1 lists never change when a source is added.
 
 Split rule (deterministic, whole source images never split): every source image (or panorama) is a
 *group* ``<package>/<name>``; a group is held out when ``int(sha256("affineformer-photos-v1:" +

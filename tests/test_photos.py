@@ -123,9 +123,12 @@ def test_ensure_allowed_accepts_other_packages():
 def test_catalogue():
     packages = [s.package for s in sources.SOURCES]
     assert packages == ["lomiri-wallpapers-16.04", "lomiri-wallpapers-20.04", "mate-backgrounds",
-                        "plasma-workspace-wallpapers", "stellarium-data", "scikit-image"]
-    groups = [sources.group_of(s, p) for s in sources.SOURCES for p in s.photos]
-    assert len(groups) == len(set(groups)) == 46  # the 46 groups of docs/data_sources.md
+                        "plasma-workspace-wallpapers", "stellarium-data", "scikit-image", "mvtb-data"]
+    v1 = [sources.group_of(s, p) for s in sources.SOURCES for p in s.photos if s.collection == "v1"]
+    assert len(v1) == len(set(v1)) == 46  # the 46 groups of docs/data_sources.md (collection v1)
+    v2 = [p for s in sources.SOURCES for p in s.photos if s.collection == "v2"]
+    assert len(v2) == 54 and len({p.name for p in v2}) == 54  # one output file per photo
+    assert len({sources.group_of(sources.SOURCES[-1], p) for p in v2}) == 14  # views of a scene share one
     assert not set(packages) & sources.DENIED_PACKAGES
 
 
@@ -161,6 +164,8 @@ KNOWN_SPLITS = {
     "test-photos/stones": "train",
     "test-photos/bark": "train",
     "test-wheel/texture": "train",
+    "mvtb-data/walls": "heldout",  # 2 (collection v2)
+    "mvtb-data/campus": "train",  # 25 photos of one campus, one group
 }
 
 
@@ -178,11 +183,10 @@ def test_pinned_groups_are_held_out():
 
 
 def test_split_of_the_catalogue():
-    heldout = [sources.group_of(s, p) for s in sources.SOURCES for p in s.photos
-               if split.split_of(sources.group_of(s, p)) == "heldout"]
-    assert sorted(heldout) == sorted([g for g, v in KNOWN_SPLITS.items()
-                                      if v == "heldout" and not g.startswith("test-")]
-                                     + ["lomiri-wallpapers-16.04/life_by_Aitzol_Berasategi"])
+    heldout = {sources.group_of(s, p) for s in sources.SOURCES for p in s.photos
+               if split.split_of(sources.group_of(s, p)) == "heldout"}
+    assert heldout == {g for g, v in KNOWN_SPLITS.items() if v == "heldout" and not g.startswith("test-")} | {
+        "lomiri-wallpapers-16.04/life_by_Aitzol_Berasategi"}
     assert split.SPLIT_RULE == (  # the manifest's split_rule, as written before the move
         "group '<package>/<name>' is held out iff int(sha256('affineformer-photos-v1:' + group)[:8], 16) "
         "% 100 < 15 or group in PINNED_HELDOUT; all files of a group share its split")
@@ -279,6 +283,32 @@ def test_check_skimage_licence():
         licences.check_skimage_licence(Photo("other", "", "CC0-1.0", note="x; y"), FETCHERS)
     with pytest.raises(licences.LicenceMismatchError, match="no function missing"):
         licences.check_skimage_licence(Photo("missing", "", "CC0-1.0", note="x; y"), FETCHERS)
+
+
+WHEEL_METADATA = """\
+Metadata-Version: 2.4
+Name: test-data
+Version: 3.0
+Author-email: Ann Example <ann@example.org>
+Classifier: Programming Language :: Python :: 3 :: Only
+Classifier: License :: OSI Approved :: MIT License
+"""
+
+
+def test_check_classifier_licence():
+    """A wheel's METADATA classifier is the licence statement of a data wheel (mvtb-data): the
+    reviewed licence's classifier must be there, and the author is recorded with the photo's note."""
+    src = Source("test-data", "wheel", "3.0", "test_data-3.0.dist-info/METADATA")
+    ph = Photo("wall", "testdata/wall.png", "MIT", note="photographer not stated")
+    assert licences.check_licence(src, ph, WHEEL_METADATA) == (
+        "MIT", "Ann Example <ann@example.org> (package author); photographer not stated",
+        "wheel metadata test_data-3.0.dist-info/METADATA: Classifier: License :: OSI Approved :: MIT License")
+    assert not licences.is_copyleft("MIT")
+    changed = WHEEL_METADATA.replace("MIT License", "GNU General Public License v3 (GPLv3)")
+    with pytest.raises(licences.LicenceMismatchError, match="no longer has the classifier of 'MIT'"):
+        licences.check_licence(src, ph, changed)
+    with pytest.raises(licences.LicenceMismatchError, match="classifier of 'CC0-1.0'"):  # none reviewed
+        licences.check_licence(src, Photo("wall", "testdata/wall.png", "CC0-1.0"), WHEEL_METADATA)
 
 
 def test_plasma_metadata_and_copyleft():
@@ -529,6 +559,38 @@ def test_fetch_all_writes_manifest_and_split(fake_cache, capsys):
     # --only: the entries of the other packages are kept
     fetch_all(srcs[1:], str(cache), OPTIONS)
     assert (cache / "manifest.json").read_bytes() == manifest_bytes
+
+
+def test_a_later_collection_gets_its_own_lists_and_moves_nothing_of_v1(fake_cache):
+    """A source of collection "v2" (how mvtb-data was added) is written to v2-train.txt /
+    v2-heldout.txt; train.txt, heldout.txt and train-permissive.txt, which the shipped weights and the
+    photo benchmarks were built on, stay byte for byte what they were without it; views of one scene
+    (``Photo.group``) share one split group."""
+    cache, srcs, _ = fake_cache
+    fetch_all(srcs, str(cache), OPTIONS)
+    lists = ("train.txt", "heldout.txt", "train-permissive.txt")
+    before = {n: (cache / n).read_bytes() for n in lists}
+    _wheel(cache / "downloads" / "wheels" / "test_data-3.0-py3-none-any.whl", {
+        "test_data-3.0.dist-info/METADATA": WHEEL_METADATA.encode(),
+        "testdata/a.png": _encode(".png", _texture(50, 70, seed=6)),
+        "testdata/b.png": _encode(".png", _texture(50, 70, seed=7)),
+        "testdata/c.png": _encode(".png", _texture(50, 70, seed=8)),
+    })
+    v2 = Source("test-data", "wheel", "3.0", "test_data-3.0.dist-info/METADATA", [
+        Photo("a", "testdata/a.png", "MIT", group="scene"),
+        Photo("b", "testdata/b.png", "MIT", group="scene"),
+        Photo("d", "testdata/c.png", "MIT")], pip_spec="test-data==3.0", collection="v2")
+    assert (split.split_of("test-data/scene"), split.split_of("test-data/d")) == ("train", "heldout")
+    fetch_all([*srcs, v2], str(cache), OPTIONS)
+    assert {n: (cache / n).read_bytes() for n in lists} == before
+    assert (cache / "v2-train.txt").read_text().splitlines() == ["photos/test-data/a.jpg",
+                                                                  "photos/test-data/b.jpg"]
+    assert (cache / "v2-heldout.txt").read_text().splitlines() == ["photos/test-data/d.jpg"]
+    by_file = {e["file"]: e for e in json.loads((cache / "manifest.json").read_text())["files"]}
+    a = by_file["photos/test-data/a.jpg"]
+    assert (a["group"], a["collection"], a["licence"], a["copyleft"]) == (
+        "test-data/scene", "v2", "MIT", False)
+    assert "collection" not in by_file["photos/test-photos/stones.jpg"]  # v1 entries as they were
 
 
 # --------------------------------------------------------------------------------------------

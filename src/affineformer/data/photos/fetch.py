@@ -198,6 +198,8 @@ def process_source(src: Source, cache: str, options: FetchOptions,
                     **extra,
                 }
             entry["split"] = split_of(group)
+            if src.collection != "v1":  # v1 entries keep the fields they always had
+                entry["collection"] = src.collection
             entries.append(entry)
     return entries
 
@@ -263,13 +265,20 @@ def fetch_all(sources: list[Source], cache: str, options: FetchOptions, apt_upda
     }
     write_if_changed(manifest_path, (json.dumps(manifest, indent=1, ensure_ascii=False) + "\n")
                      .encode("utf-8"))
+    v1 = [e for e in entries if e.get("collection", "v1") == "v1"]
     for split in ("train", "heldout"):
-        lines = "".join(e["file"] + "\n" for e in entries if e["split"] == split)
+        lines = "".join(e["file"] + "\n" for e in v1 if e["split"] == split)
         write_if_changed(os.path.join(cache, f"{split}.txt"), lines.encode())
     # the training split without copyleft licences (GPL, CC-BY-SA): what the shipped weights use, since
     # whether weights trained on copyleft images are a derivative work is unsettled
-    lines = "".join(e["file"] + "\n" for e in entries if e["split"] == "train" and not e["copyleft"])
+    lines = "".join(e["file"] + "\n" for e in v1 if e["split"] == "train" and not e["copyleft"])
     write_if_changed(os.path.join(cache, "train-permissive.txt"), lines.encode())
+    # a later collection: its own lists, so that v1's lists (and what was built on them) stay as they are
+    for name in sorted({e["collection"] for e in entries if "collection" in e}):
+        for split in ("train", "heldout"):
+            lines = "".join(e["file"] + "\n" for e in entries
+                            if e.get("collection") == name and e["split"] == split)
+            write_if_changed(os.path.join(cache, f"{name}-{split}.txt"), lines.encode())
 
     total = sum(e["bytes"] for e in entries)
     log("\nsource                          files groups train heldout      MB")

@@ -42,6 +42,9 @@ class Photo:
     note: str = ""
     # For panoramas: ordered tiles (paths) stitched left-to-right instead of `path`.
     tiles: tuple[str, ...] = ()
+    # Split group name when several photos show one scene (views of the same buildings share their
+    # split); empty: the photo's own name.
+    group: str = ""
 
 
 @dataclass
@@ -54,11 +57,15 @@ class Source:
     licence_file: str  # where the licence statement lives inside the archive
     photos: list[Photo] = field(default_factory=list)
     pip_spec: str = ""  # for wheels
+    # "v1": the collection the shipped weights and every photo benchmark were built on (train.txt,
+    # heldout.txt, train-permissive.txt); a later collection gets its own lists (<name>-train.txt,
+    # <name>-heldout.txt), so adding it moves no benchmark or training set of v1.
+    collection: str = "v1"
 
 
 def group_of(src: Source, photo: Photo) -> str:
-    """The split group key ``<package>/<name>`` of a photo."""
-    return f"{src.package}/{photo.name}"
+    """The split group key ``<package>/<name>`` of a photo (``name``: its group's, else its own)."""
+    return f"{src.package}/{photo.group or photo.name}"
 
 
 def _lomiri16(name: str, lic: str, note: str = "") -> Photo:
@@ -79,6 +86,20 @@ def _skimage(name: str, fname: str, lic: str, credit: str) -> Photo:
 
 
 _STEL = "usr/share/stellarium/landscapes"
+_MVTB = "mvtbdata/images"
+# mvtb-data: the images of Peter Corke's Machine Vision Toolbox (the book "Robotics, Vision and
+# Control"), MIT by the wheel's classifier; the wheel names no photographer per image. Chosen: the
+# photographs that are no known third-party image (not lena, monalisa, BSDS 58060, image3, the
+# Middlebury rocks2 pair, notre-dame, butterfly), with texture, of scenes a user matches.
+_MVTB_CAMPUS = (tuple(f"P10704{n}" for n in (91, 93, 94, 95, 96, 97, 98, 99))
+                + tuple(f"P10705{n:02d}" for n in (0, 1, 3, 4, 5, 6, 7, 9, 10, 12, 14, 15)))
+_MVTB_CAMPUS_HOLDOUT = ("P1070492", "P1070502", "P1070508", "P1070511", "P1070513")
+
+
+def _mvtb(name: str, fname: str = "", group: str = "") -> Photo:
+    return Photo(name, f"{_MVTB}/{fname or name + '.png'}", "MIT", note="mvtb-data image; "
+                 "photographer not stated", group=group)
+
 
 SOURCES: list[Source] = [
     Source(
@@ -157,6 +178,27 @@ SOURCES: list[Source] = [
             _skimage("gravel", "gravel.png", "CC0-1.0", "CC0Textures Gravel04"),
         ],
         pip_spec="scikit-image==0.26.0",
+    ),
+    Source(
+        "mvtb-data",
+        "wheel",
+        "1.6.1",
+        "mvtb_data-1.6.1.dist-info/METADATA",
+        [
+            # 25 views of one university campus (its own folder calls 5 of them "holdout": one
+            # group here, split by the project's rule like every other group)
+            *(_mvtb(f"campus_{n}", f"campus/{n}.png", "campus") for n in _MVTB_CAMPUS),
+            *(_mvtb(f"campus_{n}", f"campus/holdout/{n}.png", "campus") for n in _MVTB_CAMPUS_HOLDOUT),
+            *(_mvtb(f"flowers{i}", group="flowers") for i in range(1, 10)),
+            *(_mvtb(f"building2-{i}", group="building2") for i in (1, 2, 3)),
+            *(_mvtb(f"eiffel-{i}", group="eiffel") for i in (1, 2)),
+            *(_mvtb(f"walls-{s}", group="walls") for s in ("l", "r")),
+            *(_mvtb(n, group="castle") for n in ("castle", "castle2")),
+            *(_mvtb(f"tomato_{i}", group="tomato") for i in (14, 35, 54, 124)),
+            *(_mvtb(n) for n in ("church", "parks", "road", "roof", "street", "lab-scene", "penguins")),
+        ],
+        pip_spec="mvtb-data==1.6.1",
+        collection="v2",
     ),
 ]
 
