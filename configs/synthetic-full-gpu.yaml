@@ -48,6 +48,8 @@ data:
       length: 10000
       crop_scale: [1.0, 3.0]
       homography: {max_angle: 50.0, scale: [0.45, 2.2], max_perspective: 0.3, max_translation: 0.6, min_overlap: 0.25}
+loss:
+  cs_units: normalized           # the full line's unit of L_cs (docs/design.md "Full weights on the CPU")
 optim:
   lr: 1.0e-3                     # from random initialisation (the LoFTR-family rate for batch 8-16)
   warmup: 100
