@@ -14,7 +14,7 @@ from affineformer.geometry import homography_transfer_error
 PACKAGE = Path(__file__).resolve().parents[1] / "src" / "affineformer"
 ASSETS = PACKAGE / "assets"
 #: What a file of the network may import from the rest of the package: small shared pure helpers.
-SHARED = {"affineformer.geometry", "affineformer.errors"}
+SHARED = {"affineformer.geometry", "affineformer.errors", "affineformer.options"}  # options: ranges only
 
 
 def _imports(path: Path) -> set[str]:

@@ -401,11 +401,11 @@ def test_interpolate_weights_known_answers(tmp_path):
      ("min_confidence", 1.2, "min_confidence"), ("min_verified_matches", -3, "min_verified")],
 )
 def test_a_caller_and_a_weights_file_share_one_range_per_inference_option(tmp_path, light, key, bad, caller):
-    """One table of ranges (affineformer.inference.options) serves a weights file's inference defaults,
+    """One table of ranges (affineformer.options) serves a weights file's inference defaults,
     the model config and the matcher: the same bad value is refused by both with the same range text,
     and a value inside the range is accepted by both."""
     from affineformer.inference import Matcher
-    from affineformer.inference.options import RANGES
+    from affineformer.options import RANGES
     from affineformer.weights import set_inference_defaults
 
     expected = RANGES[key][1]

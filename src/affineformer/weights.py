@@ -145,9 +145,9 @@ def save_weights(
 
 def _check_inference(values: dict, path) -> dict:
     """``values`` if every key is an inference field and every value lies in its range (the ranges of
-    :mod:`affineformer.inference.options`, which the matcher and the model config check too), else
+    :mod:`affineformer.options`, which the matcher and the model config check too), else
     :class:`UserError` naming the file and the setting."""
-    from .inference.options import check_option  # light: no torch
+    from .options import check_option
 
     unknown = sorted(set(values) - set(INFERENCE_FIELDS))
     if unknown:

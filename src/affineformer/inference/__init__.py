@@ -10,9 +10,7 @@ This module itself imports nothing heavy, so the CLI can read the option names f
 
 from __future__ import annotations
 
-#: Prewarp modes of :mod:`affineformer.inference.prewarp`: the transform fitted to the first pass's
-#: matches; "none" is the paper's single pass.
-PREWARP_MODES = ("none", "similarity", "affine", "homography")
+from ..options import PREWARP_MODES  # the prewarp modes (defined with the option ranges)
 
 __all__ = ["PREWARP_MODES", "MatchResult", "Matcher"]
 

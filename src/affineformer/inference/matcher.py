@@ -26,7 +26,7 @@ import numpy as np
 from .. import ransac
 from ..errors import UserError
 from ..io import LoadedImage, atomic_output, load_image, network_to_original
-from .options import check_option
+from ..options import check_option
 
 logger = logging.getLogger(__name__)
 
@@ -219,7 +219,7 @@ class Matcher:
 
         if max_size is not None and max_size != 0 and max_size < 8:
             raise UserError(f"max_size must be 0 (no resizing) or at least 8 px, got {max_size}")
-        # the options a weights file may also store: one range each (affineformer.inference.options)
+        # the options a weights file may also store: one range each (affineformer.options)
         for key, value, label in (
             ("prewarp", prewarp, "prewarp"),
             ("min_confidence", min_confidence, "min_confidence"),

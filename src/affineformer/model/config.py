@@ -12,7 +12,7 @@ import dataclasses
 from dataclasses import dataclass
 
 from ..errors import UserError
-from ..inference.options import check_option
+from ..options import check_option
 
 
 @dataclass(frozen=True)

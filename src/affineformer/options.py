@@ -1,6 +1,7 @@
 """Ranges of the inference options, one table for every place that accepts them: a caller's options
 (:class:`~affineformer.model.ModelConfig`, :class:`~affineformer.inference.Matcher`) and the inference
-defaults stored in a weights file (:mod:`affineformer.weights`). Imports nothing heavy (no torch).
+defaults stored in a weights file (:mod:`affineformer.weights`). Shared by the network and the matcher
+layer, so it imports nothing of either (and no torch).
 """
 
 from __future__ import annotations
@@ -8,8 +9,11 @@ from __future__ import annotations
 import numbers
 from collections.abc import Callable
 
-from ..errors import UserError
-from . import PREWARP_MODES
+from .errors import UserError
+
+#: Prewarp modes of :mod:`affineformer.inference.prewarp`: the transform fitted to the first pass's
+#: matches; "none" is the paper's single pass.
+PREWARP_MODES = ("none", "similarity", "affine", "homography")
 
 
 def _number(v) -> bool:
