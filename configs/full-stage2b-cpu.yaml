@@ -2,7 +2,7 @@
 # (configs/full-stage2-cpu.yaml), again from stage 1's export, with L_cs measured in normalised grid
 # units instead of 1/8-grid cells. In cells, L_cs (tens of cells^2) outweighs L_ce (about 3) and,
 # under gradient clipping, held the full model's focal loss at 2.70 for 1800 steps (stage 1 and the
-# first 644 steps of stage 2); on one fixed batch from stage 1's export, 40 steps at lr 3e-4 lowered
+# first 649 steps of stage 2); on one fixed batch from stage 1's export, 40 steps at lr 3e-4 lowered
 # L_ce 3.40 -> 3.25 with L_cs in cells, 3.40 -> 1.54 without L_cs and 3.40 -> 2.39 (20 steps) in
 # normalised units (docs/design.md "Full weights on the CPU").
 #   affineformer train --config configs/full-stage2b-cpu.yaml --output runs/full-stage2b \
