@@ -452,3 +452,29 @@ def test_build_model_reads_a_weights_file_once_for_tensors_defaults_and_caveat(t
     for name, tensor in light.state_dict().items():
         if tensor.is_floating_point():
             assert torch.allclose(model.state_dict()[name].float(), tensor.half().float()), name
+
+
+def test_the_shipped_full_file_loads_with_its_caveat_and_the_paper_settings():
+    """``build_model("full")`` loads the shipped early-stage full file (no random initialisation): the
+    tensors fit the full architecture, the file keeps the paper's inference settings (no stored
+    defaults) and its caveat is printed as a warning."""
+    from affineformer.weights import (
+        default_weights_path,
+        read_caveat,
+        read_inference_defaults,
+        read_state_dict,
+        read_variant,
+    )
+
+    path = default_weights_path("full")
+    assert read_variant(path) == "full"
+    assert read_inference_defaults(path) == {}
+    assert "below the light variant" in read_caveat(path)
+    with pytest.warns(UserWarning, match="affineformer-full.safetensors: an early CPU training stage"):
+        model = build_model("full")
+    assert (model.config.match_threshold, model.config.fine_iterations) == (0.2, 1)
+    state = model.state_dict()
+    stored, _ = read_state_dict(path)
+    assert set(stored) == set(state)
+    name = "backbone.stem.0.weight"
+    assert torch.equal(state[name].half(), stored[name])
