@@ -1,7 +1,7 @@
 # One prepared GPU session for the paper's main model, AffineFormer (full: ResNet-18-FPN, 256
-# channels, 4 blocks), which ships untrained (issue 18): `scripts/gpu_train.sh OUT 9
-# configs/synthetic-full-gpu.yaml` trains it from random initialisation, or continues from
-# src/affineformer/weights/affineformer-full.safetensors once that file exists.
+# channels, 4 blocks), which ships an early CPU stage (issue 18): `scripts/gpu_train.sh OUT 9
+# configs/synthetic-full-gpu.yaml` continues from src/affineformer/weights/affineformer-full.safetensors
+# (from random initialisation where that file is missing).
 # Data: the light recipe's sources on every training scene family (room, clutter, street:
 # affineformer.data.scene_families; never the held-back plaza) plus the photo homographies and their
 # zoom tails. Batch 16 at 320x320 with rendering in 12 data-loader workers; bf16 on the GPU.
