@@ -12,6 +12,7 @@ from pathlib import Path
 import torch
 
 from .errors import UserError
+from .options import check_option
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 
@@ -147,8 +148,6 @@ def _check_inference(values: dict, path) -> dict:
     """``values`` if every key is an inference field and every value lies in its range (the ranges of
     :mod:`affineformer.options`, which the matcher and the model config check too), else
     :class:`UserError` naming the file and the setting."""
-    from .options import check_option
-
     unknown = sorted(set(values) - set(INFERENCE_FIELDS))
     if unknown:
         raise UserError(f"{path}: unknown inference setting(s) {', '.join(unknown)}")
