@@ -591,6 +591,12 @@ def test_a_later_collection_gets_its_own_lists_and_moves_nothing_of_v1(fake_cach
     assert (a["group"], a["collection"], a["licence"], a["copyleft"]) == (
         "test-data/scene", "v2", "MIT", False)
     assert "collection" not in by_file["photos/test-photos/stones.jpg"]  # v1 entries as they were
+    # a second run reuses the entries of photos that share a group, each once
+    manifest_bytes = (cache / "manifest.json").read_bytes()
+    fetch_all([*srcs, v2], str(cache), OPTIONS)
+    assert (cache / "manifest.json").read_bytes() == manifest_bytes
+    assert (cache / "v2-train.txt").read_text().splitlines() == ["photos/test-data/a.jpg",
+                                                                  "photos/test-data/b.jpg"]
 
 
 # --------------------------------------------------------------------------------------------

@@ -71,21 +71,23 @@ def _reuse_previous(src: Source, cache: str, options: FetchOptions, previous: di
     """
     if not os.path.exists(lic_copy):
         return None
-    by_group: dict[str, list[Entry]] = {}
+    # a photo's entries (its pieces) are those made from its original file(s); several photos may
+    # share one split group (Photo.group), so the group does not identify them
+    by_photo: dict[str, list[Entry]] = {}
     for e in previous.values():
         if e["source_package"] == src.package:
-            by_group.setdefault(e["group"], []).append(e)
+            by_photo.setdefault(e["original_path"], []).append(e)
     out = []
     with open(lic_copy, "rb") as f:
         lic_text = f.read().decode("utf-8", errors="replace")
     for ph in src.photos:
         group = group_of(src, ph)
-        olds = by_group.get(group)
+        olds = by_photo.get(", ".join(ph.tiles or (ph.path,)))
         if not olds:
             return None
         for e in olds:
             path = os.path.join(cache, e["file"])
-            if (e.get("archive") != archive or not _output_unchanged(e, path, options)
+            if (e["group"] != group or e.get("archive") != archive or not _output_unchanged(e, path, options)
                     or (e.get("mask") and not os.path.exists(os.path.join(cache, e["mask"])))):
                 return None
         licence, _, _ = check_licence(src, ph, lic_text)
@@ -265,20 +267,19 @@ def fetch_all(sources: list[Source], cache: str, options: FetchOptions, apt_upda
     }
     write_if_changed(manifest_path, (json.dumps(manifest, indent=1, ensure_ascii=False) + "\n")
                      .encode("utf-8"))
-    v1 = [e for e in entries if e.get("collection", "v1") == "v1"]
-    for split in ("train", "heldout"):
-        lines = "".join(e["file"] + "\n" for e in v1 if e["split"] == split)
-        write_if_changed(os.path.join(cache, f"{split}.txt"), lines.encode())
-    # the training split without copyleft licences (GPL, CC-BY-SA): what the shipped weights use, since
-    # whether weights trained on copyleft images are a derivative work is unsettled
-    lines = "".join(e["file"] + "\n" for e in v1 if e["split"] == "train" and not e["copyleft"])
-    write_if_changed(os.path.join(cache, "train-permissive.txt"), lines.encode())
-    # a later collection: its own lists, so that v1's lists (and what was built on them) stay as they are
-    for name in sorted({e["collection"] for e in entries if "collection" in e}):
+    # v1 writes train.txt / heldout.txt; a later collection its own <name>-train.txt / <name>-heldout.txt,
+    # so that v1's lists (and what was built on them) stay as they are when a source is added
+    for name in sorted({e.get("collection", "v1") for e in entries} | {"v1"}):
+        prefix = "" if name == "v1" else f"{name}-"
         for split in ("train", "heldout"):
             lines = "".join(e["file"] + "\n" for e in entries
-                            if e.get("collection") == name and e["split"] == split)
-            write_if_changed(os.path.join(cache, f"{name}-{split}.txt"), lines.encode())
+                            if e.get("collection", "v1") == name and e["split"] == split)
+            write_if_changed(os.path.join(cache, f"{prefix}{split}.txt"), lines.encode())
+    # v1's training split without copyleft licences (GPL, CC-BY-SA): what the shipped weights use, since
+    # whether weights trained on copyleft images are a derivative work is unsettled
+    lines = "".join(e["file"] + "\n" for e in entries if e.get("collection", "v1") == "v1"
+                    and e["split"] == "train" and not e["copyleft"])
+    write_if_changed(os.path.join(cache, "train-permissive.txt"), lines.encode())
 
     total = sum(e["bytes"] for e in entries)
     log("\nsource                          files groups train heldout      MB")
