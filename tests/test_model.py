@@ -429,6 +429,24 @@ def test_a_caller_and_a_weights_file_share_one_range_per_inference_option(tmp_pa
         assert Matcher(weights=None, **{caller: good}) is not None
 
 
+def test_every_storable_inference_option_has_one_range_and_the_network_checks_its_own():
+    """affineformer.options holds both the stored fields and their ranges: each stored field has a
+    range and no range is spare; ModelConfig.replace refuses an out-of-range value for each
+    network-level field, and the network-level fields are ModelConfig fields."""
+    import dataclasses
+
+    from affineformer.model import ModelConfig
+    from affineformer.options import INFERENCE_FIELDS, NETWORK_INFERENCE_FIELDS, RANGES
+
+    assert set(RANGES) == set(INFERENCE_FIELDS) and len(INFERENCE_FIELDS) == len(set(INFERENCE_FIELDS))
+    names = {f.name for f in dataclasses.fields(ModelConfig)}
+    assert set(NETWORK_INFERENCE_FIELDS) <= names
+    bad = {"match_threshold": -0.1, "fine_iterations": 0}
+    for key in NETWORK_INFERENCE_FIELDS:
+        with pytest.raises(UserError, match=f"{key} must be"):
+            model_config("light").replace(**{key: bad[key]})
+
+
 def test_build_model_reads_a_weights_file_once_for_tensors_defaults_and_caveat(tmp_path, light, monkeypatch):
     """``build_model`` takes the tensors, the inference defaults and the caveat from one read of the
     file (it read the header three times before), and still applies all three."""

@@ -40,8 +40,16 @@ def valid_calibration(knots) -> bool:
     return rising and 0.0 <= y[0] and y[-1] <= 1.0
 
 
-#: option name -> (accepts the value, what the error message says it must be). Keys are the names the
-#: weights file stores (:data:`affineformer.weights.INFERENCE_FIELDS`).
+#: Inference settings a weights file may carry as its validated defaults (metadata key "inference",
+#: written by scripts/calibrate_inference.py), unless the caller overrides them. The network's own
+#: (fields of :class:`~affineformer.model.ModelConfig`) are applied by
+#: :func:`affineformer.weights.build_model`; the matcher layer's by :class:`affineformer.Matcher`.
+NETWORK_INFERENCE_FIELDS = ("match_threshold", "fine_iterations")
+MATCHER_INFERENCE_FIELDS = ("prewarp", "confidence_calibration", "min_verified_matches", "min_confidence")
+INFERENCE_FIELDS = NETWORK_INFERENCE_FIELDS + MATCHER_INFERENCE_FIELDS
+
+#: option name (one of :data:`INFERENCE_FIELDS`) -> (accepts the value, what the error message says it
+#: must be).
 RANGES: dict[str, tuple[Callable[[object], bool], str]] = {
     "match_threshold": (lambda v: _number(v) and 0.0 <= v < 1.0, "a number in [0, 1)"),
     "fine_iterations": (lambda v: _integer(v) and v >= 1, "an integer >= 1"),

@@ -12,7 +12,12 @@ from pathlib import Path
 import torch
 
 from .errors import UserError
-from .options import check_option
+from .options import (
+    INFERENCE_FIELDS,
+    MATCHER_INFERENCE_FIELDS,
+    NETWORK_INFERENCE_FIELDS,
+    check_option,
+)
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 
@@ -34,13 +39,6 @@ ARCH_FIELDS = (
     "use_selective_fusion",
 )
 
-#: Inference settings a weights file may carry as its validated defaults (metadata key "inference",
-#: written by scripts/calibrate_inference.py), unless the caller overrides them. The network's own
-#: (fields of ModelConfig) are applied by :func:`build_model`; the matcher layer's by
-#: :class:`affineformer.Matcher`.
-NETWORK_INFERENCE_FIELDS = ("match_threshold", "fine_iterations")
-MATCHER_INFERENCE_FIELDS = ("prewarp", "confidence_calibration", "min_verified_matches", "min_confidence")
-INFERENCE_FIELDS = NETWORK_INFERENCE_FIELDS + MATCHER_INFERENCE_FIELDS
 
 
 def default_weights_path(variant: str) -> Path:

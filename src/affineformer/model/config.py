@@ -12,7 +12,7 @@ import dataclasses
 from dataclasses import dataclass
 
 from ..errors import UserError
-from ..options import check_option
+from ..options import NETWORK_INFERENCE_FIELDS, check_option
 
 
 @dataclass(frozen=True)
@@ -68,7 +68,7 @@ class ModelConfig:
         if unknown:
             raise UserError(f"unknown model option(s): {', '.join(unknown)}")
         out = dataclasses.replace(self, **overrides)
-        for key in ("fine_iterations", "match_threshold"):  # the inference options a file may store
+        for key in NETWORK_INFERENCE_FIELDS:  # the network's inference options a weights file may store
             check_option(key, getattr(out, key))
         return out
 
