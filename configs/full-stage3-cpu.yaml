@@ -7,10 +7,13 @@
 #   affineformer train --config configs/full-stage3-cpu.yaml --output runs/full-stage3 \
 #     --init-weights src/affineformer/weights/affineformer-full.safetensors --precision bf16-mixed \
 #     --max-minutes 110 --export-weights runs/full-stage3.safetensors
-# Rule, written before the run ended: the export replaces the shipped full file if
-# `python scripts/validate_weights.py runs/full-stage3.safetensors --pose-pairs 24 --homography-pairs 12`
-# gives real val pose AUC@10 >= 49.2 (shipped full 48.2, +1) and neither rendered pose AUC@10 (36.1)
-# nor photo-homography AUC@3px (47.9) falls by more than 1 point. Otherwise it is discarded.
+# Rule, written before the run ended (docs/design.md "Full weights on the CPU", stage 3): the export
+# replaces the shipped full file if
+#   python scripts/validate_weights.py runs/full-stage3.safetensors --baseline \
+#     src/affineformer/weights/affineformer-full.safetensors --pose-pairs 24 --homography-pairs 12 \
+#     --pose-slack 1.0 --homography-slack 1.0
+# passes: real val pose AUC@10 >= +1.0 over the shipped full file (48.2), rendered pose AUC@10 (36.1)
+# and photo-homography AUC@3px (47.9) at most 1.0 lower. Otherwise it is discarded.
 base: full-stage2b-cpu.yaml
 data:
   train:
