@@ -327,9 +327,12 @@ def test_shipped_light_weights_load_by_default():
     assert torch.equal(w, state["refiner.head.weight"].float()) and w.abs().sum() > 0
 
 
-def test_shipped_light_weights_match_a_known_homography():
-    """The shipped weights have learned to match: on a held-out texture collage under a mild known
-    homography (never trained on: "val" textures), most matches land within 3 px of the truth."""
+@pytest.mark.filterwarnings("ignore:.*early CPU training stage:UserWarning")
+@pytest.mark.parametrize("variant", ["light", "full"])
+def test_shipped_weights_match_a_known_homography(variant):
+    """Each shipped file has learned to match: on a held-out texture collage under a mild known
+    homography (never trained on: "val" textures), most matches land within 3 px of the truth (the
+    full file at its own defaults, the paper's settings while it stores none)."""
     from affineformer.data.homography import make_homography_pair
     from affineformer.evaluation.synthetic import graded_homography_kwargs, texture_collage
     from affineformer.geometry import homography_transfer_error
@@ -339,7 +342,7 @@ def test_shipped_light_weights_match_a_known_homography():
         texture_collage(rng, size=(640, 480)), rng, (320, 256), crop_scale=(1.0, 1.2),
         homography=graded_homography_kwargs(0.1),
     )
-    model = build_model("light")
+    model = build_model(variant)
     with torch.no_grad():
         out = model({"image0": torch.from_numpy(part["image0"])[None, None],
                      "image1": torch.from_numpy(part["image1"])[None, None]})
