@@ -1,5 +1,5 @@
 # One prepared GPU session for the paper's main model, AffineFormer (full: ResNet-18-FPN, 256
-# channels, 4 blocks), which ships an early CPU stage (issue 18): `scripts/gpu_train.sh OUT 9
+# channels, 4 blocks), which ships a CPU training stage (issue 18): `scripts/gpu_train.sh OUT 9
 # configs/synthetic-full-gpu.yaml` continues from src/affineformer/weights/affineformer-full.safetensors
 # (from random initialisation where that file is missing).
 # Data: the light recipe's sources on every training scene family (room, clutter, street:

@@ -327,7 +327,7 @@ def test_shipped_light_weights_load_by_default():
     assert torch.equal(w, state["refiner.head.weight"].float()) and w.abs().sum() > 0
 
 
-@pytest.mark.filterwarnings("ignore:.*early CPU training stage:UserWarning")
+@pytest.mark.filterwarnings("ignore:.*CPU training stage:UserWarning")
 @pytest.mark.parametrize("variant", ["light", "full"])
 def test_shipped_weights_match_a_known_homography(variant):
     """Each shipped file has learned to match: on a held-out texture collage under a mild known
@@ -475,10 +475,12 @@ def test_build_model_reads_a_weights_file_once_for_tensors_defaults_and_caveat(t
             assert torch.allclose(model.state_dict()[name].float(), tensor.half().float()), name
 
 
-def test_the_shipped_full_file_loads_with_its_caveat_and_the_paper_settings():
-    """``build_model("full")`` loads the shipped early-stage full file (no random initialisation): the
-    tensors fit the full architecture, the file keeps the paper's inference settings (no stored
-    defaults) and its caveat is printed as a warning."""
+def test_the_shipped_full_file_loads_with_its_caveat_and_its_calibrated_defaults():
+    """``build_model("full")`` loads the shipped full file (no random initialisation): the tensors fit
+    the full architecture, the file's own inference defaults (docs/weights.md, picked on validation
+    pairs by scripts/calibrate_inference.py and scripts/calibrate_confidence.py) reach the network and
+    the matcher, and its caveat is printed as a warning."""
+    from affineformer.inference import Matcher
     from affineformer.weights import (
         default_weights_path,
         read_caveat,
@@ -489,11 +491,17 @@ def test_the_shipped_full_file_loads_with_its_caveat_and_the_paper_settings():
 
     path = default_weights_path("full")
     assert read_variant(path) == "full"
-    assert read_inference_defaults(path) == {}
-    assert "below the light variant" in read_caveat(path)
-    with pytest.warns(UserWarning, match="affineformer-full.safetensors: an early CPU training stage"):
+    defaults = read_inference_defaults(path)
+    assert {k: defaults[k] for k in ("match_threshold", "fine_iterations", "prewarp")} == {
+        "match_threshold": 0.1, "fine_iterations": 2, "prewarp": "similarity"}
+    knots_x, knots_y = defaults["confidence_calibration"]
+    assert len(knots_x) >= 2 and knots_y[0] <= 0.5 <= knots_y[-1]
+    assert "light file stays the default" in read_caveat(path)
+    with pytest.warns(UserWarning, match="affineformer-full.safetensors: a CPU training stage"):
         model = build_model("full")
-    assert (model.config.match_threshold, model.config.fine_iterations) == (0.2, 1)
+    assert (model.config.match_threshold, model.config.fine_iterations) == (0.1, 2)
+    with pytest.warns(UserWarning, match="a CPU training stage"):
+        assert Matcher(variant="full").prewarp == "similarity"
     state = model.state_dict()
     stored, _ = read_state_dict(path)
     assert set(stored) == set(state)
