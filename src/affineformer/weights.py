@@ -40,7 +40,6 @@ ARCH_FIELDS = (
 )
 
 
-
 def default_weights_path(variant: str) -> Path:
     return WEIGHTS_DIR / f"affineformer-{variant}.safetensors"
 
