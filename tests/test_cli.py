@@ -348,3 +348,27 @@ def test_every_failure_is_one_line(monkeypatch, capsys, exc, code, start):
     if code == 1:
         with pytest.raises(RuntimeError, match="shape mismatch"):
             main(["--debug", "match", "a.png", "b.png", "-o", "x.npz"])
+
+
+def test_variant_follows_the_weights_file(tmp_path, images, capsys):
+    """``--variant`` left out: a full file builds the full network (a light network would not load
+    it); named and contradicting the file: the architecture error, one line."""
+    from affineformer.weights import choose_variant, default_weights_path
+
+    a, b = images
+    full = default_weights_path("full")
+    assert choose_variant(None, full) == "full"
+    assert choose_variant(None, default_weights_path("light")) == "light"
+    assert choose_variant(None, "default") == choose_variant(None, None) == "light"
+    assert choose_variant("full", "default") == "full"
+    out = tmp_path / "m.npz"
+    assert main(["match", str(a), str(b), "--output", str(out), "--weights", str(full), "--device", "cpu"]) == 0
+    assert "matches in" in capsys.readouterr().out
+    with np.load(out) as z:
+        assert len(z["confidence"]) > 0
+    out.unlink()
+    code = main(["match", str(a), str(b), "--output", str(out), "--weights", str(full), "--variant", "light",
+                 "--device", "cpu"])
+    assert code == 2
+    assert_one_line_error(capsys, "another architecture")
+    assert not out.exists()

@@ -252,6 +252,16 @@ def read_variant(path: str | os.PathLike) -> str | None:
     return variant if isinstance(variant, str) else None
 
 
+def choose_variant(variant: str | None, weights: str | os.PathLike | None) -> str:
+    """The variant a command builds: ``variant`` when given, else the one the weights file at
+    ``weights`` was saved for (:func:`read_variant`), else "light" (also for "default" and None)."""
+    if variant:
+        return variant
+    if weights is not None and str(weights).lower() not in ("default", "none") and Path(weights).is_file():
+        return read_variant(weights) or "light"
+    return "light"
+
+
 def read_state_dict(path: str | os.PathLike) -> tuple[dict[str, torch.Tensor], dict]:
     """State dict and config dict (may be empty) of a ``.safetensors`` file or a torch/Lightning ckpt."""
     state, cfg, _ = _read_weights(path)

@@ -65,7 +65,10 @@ def _add_common(p: argparse.ArgumentParser, benchmarks: tuple[str, ...]) -> None
         help="comma-separated: affineformer, sift, sift-mnn, orb, xfeat, disk+lightglue, "
         "aliked+lightglue, loftr (default: %(default)s)",
     )
-    p.add_argument("--variant", default="light", choices=("light", "full"), help="AffineFormer variant")
+    p.add_argument(
+        "--variant", choices=("light", "full"), default=None,
+        help="model size (default: the --weights file's own variant, else light)",
+    )
     p.add_argument(
         "--weights",
         default="default",

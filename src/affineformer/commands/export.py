@@ -28,7 +28,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("format", choices=("onnx",), help="the export format")
     p.add_argument("-o", "--output", required=True, help="output .onnx file (its folder must exist)")
-    p.add_argument("--variant", choices=("light", "full"), default="light", help="model size (default light)")
+    p.add_argument(
+        "--variant", choices=("light", "full"), default=None,
+        help="model size (default: the --weights file's own variant, else light)",
+    )
     p.add_argument(
         "--weights",
         default="default",

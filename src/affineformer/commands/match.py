@@ -54,7 +54,10 @@ def add_matcher_arguments(
 ) -> None:
     """Options shared by ``match`` and ``reconstruct``; ``min_confidence``: the command's default floor
     (None: the weights' validated one; ``min_confidence_note``: why, for the help)."""
-    p.add_argument("--variant", choices=("light", "full"), default="light", help="model size (default light)")
+    p.add_argument(
+        "--variant", choices=("light", "full"), default=None,
+        help="model size (default: the --weights file's own variant, else light)",
+    )
     p.add_argument(
         "--weights",
         default="default",

@@ -749,15 +749,16 @@ def matcher_settings(args: argparse.Namespace) -> str:
     import warnings
 
     from ..runtime import resolve_device, resolve_precision
-    from ..weights import resolve_weights
+    from ..weights import choose_variant, resolve_weights
 
+    variant = choose_variant(args.variant, args.weights)  # None (left out): the file's own, as main does
     weights = args.weights
     # a file (the shipped one for "default") is keyed by path, size and time, so new weights or new
     # inference defaults in its metadata (docs/design.md) never reuse stale matches
     if weights.lower() != "none":
         with warnings.catch_warnings():  # the Matcher itself warns when no file is shipped
             warnings.simplefilter("ignore")
-            path = resolve_weights(args.variant, "default" if weights.lower() == "default" else weights)
+            path = resolve_weights(variant, "default" if weights.lower() == "default" else weights)
         try:
             st = os.stat(path)
             weights = f"{weights}:{os.path.abspath(path)}:{st.st_size}:{int(st.st_mtime)}"
@@ -765,7 +766,7 @@ def matcher_settings(args: argparse.Namespace) -> str:
             pass  # the Matcher reports the missing file (TypeError: none shipped, path is None)
     values = {dest: getattr(args, dest, MATCHING_DEFAULTS.get(dest)) for dest in MATCHING_OPTIONS}
     precision = resolve_precision(args.precision, resolve_device(args.device))
-    values |= {"weights": weights, "precision": precision}
+    values |= {"variant": variant, "weights": weights, "precision": precision}
     return json.dumps(values, sort_keys=True)
 
 
