@@ -372,3 +372,8 @@ def test_variant_follows_the_weights_file(tmp_path, images, capsys):
     assert code == 2
     assert_one_line_error(capsys, "another architecture")
     assert not out.exists()
+    # the evaluation's matchers (and the benchmark scripts that build them) follow the file the same way
+    from affineformer.methods import build_method
+
+    assert build_method("affineformer", weights=str(full), device="cpu").variant == "full"
+    assert build_method("affineformer", device="cpu").variant == "light"

@@ -2,7 +2,8 @@
 
 ``build_method(name, **options)`` returns an object with ``name`` and
 ``match(image0, image1) -> (keypoints0 (K, 2), keypoints1 (K, 2), scores (K,))`` in pixels of the given
-grayscale images. Names: see :data:`METHOD_NAMES`. Options (all optional): ``variant``,
+grayscale images. Names: see :data:`METHOD_NAMES`. Options (all optional): ``variant`` (default:
+the ``weights`` file's own, else light),
 ``weights``, ``prewarp``, ``precision``, ``threshold`` and ``min_confidence``
 (affineformer), ``loftr_weights`` (loftr, required),
 ``max_keypoints``, ``device``.
@@ -55,10 +56,11 @@ def build_method(name: str, **options: Any) -> Method:
 
         return ORBMatcher(max_keypoints=max_kp or 5000)
     if key == "affineformer":
+        from ..weights import choose_variant
         from .affineformer import AffineFormerMatcher
 
         return AffineFormerMatcher(
-            options.get("variant", "light"),
+            choose_variant(options.get("variant"), options.get("weights", "default")),
             options.get("weights", "default"),
             device,
             options.get("prewarp"),
