@@ -362,14 +362,13 @@ def test_variant_follows_the_weights_file(tmp_path, images, capsys):
     assert choose_variant(None, "default") == choose_variant(None, None) == "light"
     assert choose_variant("full", "default") == "full"
     out = tmp_path / "m.npz"
-    assert main(["match", str(a), str(b), "--output", str(out), "--weights", str(full), "--device", "cpu"]) == 0
+    argv = ["match", str(a), str(b), "--output", str(out), "--weights", str(full), "--device", "cpu"]
+    assert main(argv) == 0
     assert "matches in" in capsys.readouterr().out
     with np.load(out) as z:
         assert len(z["confidence"]) > 0
     out.unlink()
-    code = main(["match", str(a), str(b), "--output", str(out), "--weights", str(full), "--variant", "light",
-                 "--device", "cpu"])
-    assert code == 2
+    assert main([*argv, "--variant", "light"]) == 2
     assert_one_line_error(capsys, "another architecture")
     assert not out.exists()
     # the evaluation's matchers (and the benchmark scripts that build them) follow the file the same way
