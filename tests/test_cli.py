@@ -195,8 +195,9 @@ def shifted_views(folder, n: int, seed: int, step_x: float):
 
 
 def test_reconstruct_matches_in_two_processes_as_in_one(tmp_path, capsys):
-    """``--jobs 2``: two worker processes with the real network cache the same matches to the bit as
-    one process, and the summary line says how they ran."""
+    """``--jobs 2``: two worker processes with the real network cache the same matches as one process
+    (same pairs, same matched cells, confidences equal up to rounding), and the summary line says how
+    they ran."""
     imgs = shifted_views(tmp_path / "imgs", 4, seed=5, step_x=3.0)
     runs = {}
     for jobs in ("1", "2"):
@@ -211,8 +212,13 @@ def test_reconstruct_matches_in_two_processes_as_in_one(tmp_path, capsys):
     total = 0
     for f, g in zip(runs["1"], runs["2"], strict=True):
         with np.load(f) as a, np.load(g) as b:
-            for k in ("keypoints0", "keypoints1", "confidence"):
-                np.testing.assert_array_equal(a[k], b[k])
+            # one process runs with both torch threads, each worker with one: parallel reductions
+            # (the dual softmax's sums, in bf16 on this CPU) round differently with the thread count,
+            # so the values agree to bf16's rounding, not to the bit (seen: 1 % in confidence)
+            assert a["confidence"].shape == b["confidence"].shape
+            for k in ("keypoints0", "keypoints1"):
+                np.testing.assert_allclose(a[k], b[k], atol=0.05)
+            np.testing.assert_allclose(a["confidence"], b["confidence"], rtol=0.03, atol=1e-7)
             total += len(a["confidence"])
     assert total > 100  # random weights at threshold 0: matches to compare
     assert main(["reconstruct", str(imgs), str(tmp_path / "o"), "--jobs", "-1"]) == 2
