@@ -7,6 +7,9 @@
 #
 #   scripts/rerun_readme_tables.sh WEIGHTS OUT      # about 60 minutes on this project's 2-core CPU (2026-12-24)
 #   DRY=1 scripts/rerun_readme_tables.sh WEIGHTS OUT  # print the commands only
+#   ALSO=affineformer-light scripts/rerun_readme_tables.sh WEIGHTS OUT  # more AffineFormer methods in
+#       every `eval` table beside WEIGHTS (here the shipped light file, for both variants in one run);
+#       the benchmarks/ scripts run WEIGHTS only
 #
 # Resumes: a table whose log in OUT ends with its wall-time line is finished and is not run again
 # (delete its log to rerun it). An interrupted table starts over.
@@ -25,7 +28,8 @@ if [ -z "${DRY:-}" ] && [ ! -f "$WEIGHTS" ]; then
   echo "error: weights file not found: $WEIGHTS" >&2
   exit 2
 fi
-ALL=affineformer,sift,orb,xfeat,disk+lightglue,aliked+lightglue
+AF=affineformer${ALSO:+,$ALSO}
+ALL=$AF,sift,orb,xfeat,disk+lightglue,aliked+lightglue
 HELDOUT=~/.cache/affineformer/photos/heldout.txt
 VALCACHE=~/.cache/affineformer/validation
 mkdir -p "$OUT"
@@ -51,16 +55,16 @@ W=(--weights "$WEIGHTS")
 Q=(--quiet)  # no progress bar in the logs
 run pose16 affineformer eval pose "${Q[@]}" --benchmark synthetic --methods "$ALL" --max-pairs 16 "${W[@]}" \
   --output "$OUT/pose16"
-run pose16-none affineformer eval pose "${Q[@]}" --benchmark synthetic --methods affineformer --prewarp none \
+run pose16-none affineformer eval pose "${Q[@]}" --benchmark synthetic --methods "$AF" --prewarp none \
   --max-pairs 16 "${W[@]}"
 run hom16 affineformer eval homography "${Q[@]}" --benchmark synthetic --methods "$ALL" --max-pairs 16 "${W[@]}" \
   --output "$OUT/hom16"
-run hom16-none affineformer eval homography "${Q[@]}" --benchmark synthetic --methods affineformer --prewarp none \
+run hom16-none affineformer eval homography "${Q[@]}" --benchmark synthetic --methods "$AF" --prewarp none \
   --max-pairs 16 "${W[@]}"
 run held16 affineformer eval homography "${Q[@]}" --benchmark synthetic --data-root "$HELDOUT" --methods "$ALL" \
   --max-pairs 16 "${W[@]}" --output "$OUT/held16"
 run held16-none affineformer eval homography "${Q[@]}" --benchmark synthetic --data-root "$HELDOUT" \
-  --methods affineformer --prewarp none --max-pairs 16 "${W[@]}"
+  --methods "$AF" --prewarp none --max-pairs 16 "${W[@]}"
 run real-test affineformer eval pose "${Q[@]}" --benchmark real --split test --methods "$ALL" "${W[@]}" \
   --output "$OUT/real-test"
 run real-val affineformer eval pose "${Q[@]}" --benchmark real --split val --methods "$ALL" "${W[@]}" \
@@ -73,13 +77,13 @@ run prewarp-vs-none python benchmarks/prewarp_vs_none.py --max-pairs 24 "${W[@]}
   --output "$OUT/prewarp-vs-none.json"
 run plaza48 affineformer eval pose "${Q[@]}" --benchmark synthetic-plaza --methods "$ALL" --max-pairs 48 \
   --cache-dir "$VALCACHE" "${W[@]}" --output "$OUT/plaza48"
-run plaza48-none affineformer eval pose "${Q[@]}" --benchmark synthetic-plaza --methods affineformer --prewarp none \
+run plaza48-none affineformer eval pose "${Q[@]}" --benchmark synthetic-plaza --methods "$AF" --prewarp none \
   --max-pairs 48 --cache-dir "$VALCACHE" "${W[@]}"
 run zoom24 affineformer eval homography "${Q[@]}" --benchmark synthetic-zoom --methods "$ALL" --max-pairs 24 "${W[@]}" \
   --output "$OUT/zoom24"
-run zoom24-search affineformer eval homography "${Q[@]}" --benchmark synthetic-zoom --methods affineformer \
+run zoom24-search affineformer eval homography "${Q[@]}" --benchmark synthetic-zoom --methods "$AF" \
   --scale search --max-pairs 24 "${W[@]}"
 run rot24 affineformer eval homography "${Q[@]}" --benchmark synthetic-rotated --methods "$ALL" --max-pairs 24 \
   "${W[@]}" --output "$OUT/rot24"
-run rot24-search affineformer eval homography "${Q[@]}" --benchmark synthetic-rotated --methods affineformer \
+run rot24-search affineformer eval homography "${Q[@]}" --benchmark synthetic-rotated --methods "$AF" \
   --rotation search --max-pairs 24 "${W[@]}"

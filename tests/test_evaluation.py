@@ -402,3 +402,32 @@ def test_cost_benchmark_runs_the_shipped_defaults_on_the_sample_pair(capsys):
     assert cost.make_model("affineformer-light").config.fine_iterations == 1  # the paper's single pass
     assert cost.main(["--models", "affineformer-tiny", "--no-memory"]) == 2
     assert "unknown model 'affineformer-tiny'" in capsys.readouterr().err
+
+
+def test_cli_eval_runs_both_shipped_variants_beside_a_candidate_file(tmp_path, capsys):
+    """``affineformer-light`` and ``affineformer-full`` are the shipped files whatever ``--weights``
+    names, ``affineformer`` is the ``--weights`` file: three matchers in one run, each with its own
+    network, and the same file under two names gives the same figures."""
+    from affineformer.methods import build_method
+    from affineformer.weights import default_weights_path
+
+    light = build_method("affineformer-light", weights="none", variant="full", device="cpu")
+    assert (light.name, light.variant, light.weights) == ("affineformer-light", "light", "default")
+    full = build_method("affineformer-full", weights="none", device="cpu")
+    assert (full.name, full.variant, full.model.config.variant) == ("affineformer-full", "full", "full")
+    out = tmp_path / "run"
+    argv = ["eval", "homography", "--benchmark", "synthetic", "--max-pairs", "1", "--quiet",
+            "--device", "cpu",
+            "--methods", "affineformer,affineformer-light,affineformer-full",
+            "--weights", str(default_weights_path("light")), "--output", str(out)]
+    assert cli.main(argv) == 0
+    text = capsys.readouterr().out
+    assert "affineformer-full ran in" in text and "affineformer-light ran in" in text
+    res = json.loads((out / "results.json").read_text())["methods"]
+    assert set(res) == {"affineformer", "affineformer-light", "affineformer-full"}
+    def figures(name):  # the pair's results without its wall time
+        return {k: v for k, v in res[name]["per_pair"][0].items() if k != "seconds"}
+
+    assert figures("affineformer") == figures("affineformer-light")
+    assert all(figures(m)["num_matches"] > 100 for m in res)  # trained files: matches to compare
+    assert figures("affineformer-full") != figures("affineformer-light")

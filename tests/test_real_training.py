@@ -335,6 +335,14 @@ def test_rerun_readme_tables_lists_every_table_with_the_given_weights(tmp_path):
                      "epipolar-px-val", "prewarp-vs-none", "plaza48", "plaza48-none", "zoom24",
                      "zoom24-search", "rot24", "rot24-search"]
     assert all("--weights W.safetensors" in line for line in out)
+    assert "--methods affineformer,sift," in out[0] and "--methods affineformer --prewarp none" in out[1]
+    # ALSO= adds AffineFormer methods to every eval table (both variants in one run), not to the scripts
+    also = subprocess.run(["bash", str(script), "W.safetensors", str(tmp_path / "o")],
+                          env={**env, "ALSO": "affineformer-light"}, capture_output=True, text=True,
+                          check=True).stdout.splitlines()
+    evals = [line for line in also if " eval " in line]
+    assert len(evals) == 14 and all("--methods affineformer,affineformer-light" in line for line in evals)
+    assert all("affineformer-light" not in line for line in also if " eval " not in line)
     done = tmp_path / "o"
     done.mkdir(exist_ok=True)
     (done / "pose16.txt").write_text("== pose16: affineformer eval ...\n...\n== pose16: 301 s (16:30 UTC)\n")

@@ -62,8 +62,9 @@ def _add_common(p: argparse.ArgumentParser, benchmarks: tuple[str, ...]) -> None
     p.add_argument(
         "--methods",
         default="affineformer,sift",
-        help="comma-separated: affineformer, sift, sift-mnn, orb, xfeat, disk+lightglue, "
-        "aliked+lightglue, loftr (default: %(default)s)",
+        help="comma-separated: affineformer (--variant / --weights), affineformer-light and "
+        "affineformer-full (the shipped files, each with its own defaults), sift, sift-mnn, orb, xfeat, "
+        "disk+lightglue, aliked+lightglue, loftr (default: %(default)s)",
     )
     p.add_argument(
         "--variant", choices=("light", "full"), default=None,
@@ -383,8 +384,9 @@ def run(args: argparse.Namespace) -> int:
         "device": args.device,
     }
     print(format_table(results))
-    if "affineformer" in names:
-        print(f"affineformer ran in {results['command']['precision']} (--precision {args.precision})")
+    for m in methods:
+        if hasattr(m, "matcher"):
+            print(f"{m.name} ran in {m.matcher.precision} (--precision {args.precision})")
     if args.output:
         for path in save_results(results, args.output):
             print(f"wrote {path}")

@@ -5,7 +5,8 @@
 grayscale images. Names: see :data:`METHOD_NAMES`. Options (all optional): ``variant`` (default:
 the ``weights`` file's own, else light),
 ``weights``, ``prewarp``, ``precision``, ``threshold`` and ``min_confidence``
-(affineformer), ``loftr_weights`` (loftr, required),
+(affineformer; ``affineformer-light`` and ``affineformer-full`` are the shipped files of those
+variants whatever ``variant`` and ``weights`` say), ``loftr_weights`` (loftr, required),
 ``max_keypoints``, ``device``.
 """
 
@@ -18,6 +19,8 @@ from .base import MatchResult, Method
 
 METHOD_NAMES = (
     "affineformer",
+    "affineformer-light",
+    "affineformer-full",
     "sift",
     "sift-mnn",
     "orb",
@@ -55,13 +58,19 @@ def build_method(name: str, **options: Any) -> Method:
         from .classical import ORBMatcher
 
         return ORBMatcher(max_keypoints=max_kp or 5000)
-    if key == "affineformer":
+    if key in ("affineformer", "affineformer-light", "affineformer-full"):
         from ..weights import choose_variant
         from .affineformer import AffineFormerMatcher
 
-        return AffineFormerMatcher(
-            choose_variant(options.get("variant"), options.get("weights", "default")),
-            options.get("weights", "default"),
+        # "affineformer-light" / "-full": that variant's shipped file with its own defaults, whatever
+        # ``variant`` and ``weights`` say, so that both variants (or a candidate file beside them) run
+        # in one evaluation; the other AffineFormer options apply to each
+        shipped = key != "affineformer"
+        weights = "default" if shipped else options.get("weights", "default")
+        variant = key.split("-")[1] if shipped else choose_variant(options.get("variant"), weights)
+        matcher = AffineFormerMatcher(
+            variant,
+            weights,
             device,
             options.get("prewarp"),
             options.get("precision", "auto"),
@@ -72,6 +81,8 @@ def build_method(name: str, **options: Any) -> Method:
             options.get("rotation") or "none",
             options.get("scale") or "none",
         )
+        matcher.name = key
+        return matcher
     if key == "xfeat":
         from .learned import XFeatMatcher
 
