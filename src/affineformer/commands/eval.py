@@ -321,6 +321,7 @@ def run(args: argparse.Namespace) -> int:
     from ..evaluation.runner import EvalConfig, evaluate, format_table, save_results
     from ..evaluation.synthetic import SYNTHETIC_DEFAULT_MAX_PAIRS
     from ..methods import METHOD_NAMES, build_method
+    from ..methods.affineformer import AffineFormerMatcher
     from ..ransac import poselib_available
 
     names = [n.strip() for n in args.methods.split(",") if n.strip()]
@@ -379,13 +380,14 @@ def run(args: argparse.Namespace) -> int:
         "scale": args.scale,
         "threshold": args.threshold,
         "min_confidence": args.min_confidence,
-        "precision": next((m.matcher.precision for m in methods if hasattr(m, "matcher")), args.precision),
+        "precision": next((m.matcher.precision for m in methods if isinstance(m, AffineFormerMatcher)),
+                          args.precision),
         "max_keypoints": args.max_keypoints,
         "device": args.device,
     }
     print(format_table(results))
     for m in methods:
-        if hasattr(m, "matcher"):
+        if isinstance(m, AffineFormerMatcher):
             print(f"{m.name} ran in {m.matcher.precision} (--precision {args.precision})")
     if args.output:
         for path in save_results(results, args.output):
