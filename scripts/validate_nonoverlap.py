@@ -3,6 +3,7 @@
 do not overlap").
 
     python scripts/validate_nonoverlap.py [--candidates 20,40,80,160] [--pose-pairs 24]
+        [--variant full] [--weights FILE]
 
 The shipped matcher (its defaults, the check off) matches validation pairs only: ``real --split val``
 (with its pairs of different scenes), the rendered and photo-homography pairs of stream 777
@@ -25,6 +26,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--candidates", default="20,40,80,160")
     ap.add_argument("--pose-pairs", type=int, default=24, help="rendered validation pairs (stream 777)")
+    ap.add_argument("--variant", choices=("light", "full"), default=None,
+                    help="the shipped file of this variant (default: --weights' own, else light)")
+    ap.add_argument("--weights", default="default", help="weights file (default: shipped)")
     args = ap.parse_args(argv)
 
     from affineformer.data.common import read_gray, resize_image, resized_size
@@ -35,7 +39,8 @@ def main(argv: list[str] | None = None) -> int:
     from affineformer.methods import build_method
 
     candidates = [int(c) for c in args.candidates.split(",")]
-    method = build_method("affineformer", min_verified=0)
+    method = build_method("affineformer", variant=args.variant, weights=args.weights, min_verified=0)
+    print(f"{method.variant} matcher, weights {args.weights}, its defaults with the check off", flush=True)
 
     class Recorder:
         """The shipped matcher, recording each pair's fundamental-matrix inliers."""
