@@ -10,6 +10,8 @@
 #   ALSO=affineformer-light scripts/rerun_readme_tables.sh WEIGHTS OUT  # more AffineFormer methods in
 #       every `eval` table beside WEIGHTS (here the shipped light file, for both variants in one run);
 #       the benchmarks/ scripts run WEIGHTS only
+#   ONLY=real-test,plaza48 scripts/rerun_readme_tables.sh WEIGHTS OUT  # only the tables named (in the
+#       script's order), for a session too short for all of them; the others can follow later
 #
 # Resumes: a table whose log in OUT ends with its wall-time line is finished and is not run again
 # (delete its log to rerun it). An interrupted table starts over.
@@ -37,6 +39,9 @@ mkdir -p "$OUT"
 run() {  # run NAME COMMAND...: one table, logged
   local name=$1
   shift
+  if [ -n "${ONLY:-}" ] && [[ ",$ONLY," != *",$name,"* ]]; then
+    return
+  fi
   if [ -f "$OUT/$name.txt" ] && tail -n 1 "$OUT/$name.txt" | grep -Eq "^== $name: [0-9]+ s"; then
     echo "$name: done ($OUT/$name.txt)"
     return

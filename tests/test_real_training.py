@@ -343,6 +343,10 @@ def test_rerun_readme_tables_lists_every_table_with_the_given_weights(tmp_path):
     evals = [line for line in also if " eval " in line]
     assert len(evals) == 14 and all("--methods affineformer,affineformer-light" in line for line in evals)
     assert all("affineformer-light" not in line for line in also if " eval " not in line)
+    only = subprocess.run(["bash", str(script), "W.safetensors", str(tmp_path / "o")],
+                          env={**env, "ONLY": "plaza48,real-test"}, capture_output=True, text=True,
+                          check=True).stdout.splitlines()
+    assert [line.split(":", 1)[0] for line in only] == ["real-test", "plaza48"]  # the script's order
     done = tmp_path / "o"
     done.mkdir(exist_ok=True)
     (done / "pose16.txt").write_text("== pose16: affineformer eval ...\n...\n== pose16: 301 s (16:30 UTC)\n")
