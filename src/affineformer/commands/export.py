@@ -54,6 +54,7 @@ def run(args: argparse.Namespace) -> int:
     import warnings
 
     from ..inference.onnx_backend import DEFAULT_OPSET, export_onnx, read_metadata
+    from ..weights import choose_variant
     from .match import weights_arg
 
     start = time.perf_counter()
@@ -61,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
         warnings.simplefilter("always")
         path = export_onnx(
             args.output,
-            variant=args.variant,
+            variant=choose_variant(args.variant, args.weights),
             weights=weights_arg(args.weights),
             opset=args.opset or DEFAULT_OPSET,
             fine_iterations=args.fine_iterations,

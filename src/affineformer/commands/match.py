@@ -150,11 +150,12 @@ def build_matcher(args: argparse.Namespace):
     import warnings
 
     from ..inference.matcher import Matcher
+    from ..weights import choose_variant
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         matcher = Matcher(
-            variant=args.variant,
+            variant=choose_variant(args.variant, args.weights),  # scripts may parse without main
             weights=weights_arg(args.weights),
             device=args.device,
             max_size=args.max_size,
