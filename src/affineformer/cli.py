@@ -49,10 +49,6 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
-        if hasattr(args, "variant") and getattr(args, "variant", "light") is None:
-            from .weights import choose_variant  # --variant left out: the --weights file's own
-
-            args.variant = choose_variant(None, getattr(args, "weights", None))
         return int(args.func(args) or 0)
     except UserError as exc:
         print(f"error: {exc}", file=sys.stderr)

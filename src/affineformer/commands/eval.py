@@ -323,6 +323,7 @@ def run(args: argparse.Namespace) -> int:
     from ..methods import METHOD_NAMES, build_method
     from ..methods.affineformer import AffineFormerMatcher
     from ..ransac import poselib_available
+    from ..weights import choose_variant
 
     names = [n.strip() for n in args.methods.split(",") if n.strip()]
     if not names:
@@ -373,7 +374,7 @@ def run(args: argparse.Namespace) -> int:
     results = evaluate(bench, methods, cfg, progress=not args.quiet)
     results["command"] = {
         "methods": names,
-        "variant": args.variant,
+        "variant": choose_variant(args.variant, weights),
         "weights": args.weights,
         "prewarp": args.prewarp,
         "rotation": args.rotation,
