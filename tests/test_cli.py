@@ -356,12 +356,18 @@ def test_every_failure_is_one_line(monkeypatch, capsys, exc, code, start):
             main(["--debug", "match", "a.png", "b.png", "-o", "x.npz"])
 
 
-def test_variant_follows_the_weights_file(tmp_path, images, capsys):
+def test_variant_follows_the_weights_file(tmp_path, capsys):
     """``--variant`` left out: a full file builds the full network (a light network would not load
     it); named and contradicting the file: the architecture error, one line."""
     from affineformer.weights import choose_variant, default_weights_path
 
-    a, b = images
+    # a pair large enough that the full file's overlap check (80 verified matches) passes it: the
+    # fixture's 96x128 pair has 192 coarse cells, too few at the full file's 0.1 threshold
+    img0 = texture(240, 320, 0)
+    H = np.array([[1.0, 0.02, 6.0], [-0.02, 1.0, -4.0], [0, 0, 1]])
+    a, b = tmp_path / "big0.png", tmp_path / "big1.png"
+    cv2.imwrite(str(a), img0)
+    cv2.imwrite(str(b), cv2.warpPerspective(img0, H, (320, 240)))
     full = default_weights_path("full")
     assert choose_variant(None, full) == "full"
     assert choose_variant(None, default_weights_path("light")) == "light"
@@ -372,7 +378,7 @@ def test_variant_follows_the_weights_file(tmp_path, images, capsys):
     assert main(argv) == 0
     assert "matches in" in capsys.readouterr().out
     with np.load(out) as z:
-        assert len(z["confidence"]) > 0
+        assert len(z["confidence"]) > 80  # the check kept the pair
     out.unlink()
     assert main([*argv, "--variant", "light"]) == 2
     assert_one_line_error(capsys, "another architecture")
