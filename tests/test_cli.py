@@ -23,12 +23,17 @@ def texture(h: int, w: int, seed: int = 0) -> np.ndarray:
 
 @pytest.fixture
 def images(tmp_path):
-    img0 = texture(96, 128, 0)
-    H = np.array([[1.0, 0.02, 3.0], [-0.02, 1.0, -2.0], [0, 0, 1]])
-    img1 = cv2.warpPerspective(img0, H, (128, 96))
-    cv2.imwrite(str(tmp_path / "a.png"), img0)
-    cv2.imwrite(str(tmp_path / "b.jpg"), img1)
-    return tmp_path / "a.png", tmp_path / "b.jpg"
+    return warped_pair(tmp_path, 96, 128, shift=(3.0, -2.0), names=("a.png", "b.jpg"))
+
+
+def warped_pair(folder, h: int, w: int, shift: tuple[float, float], names: tuple[str, str]):
+    """A texture and its copy under a small rotation-shear and ``shift`` (px), written into ``folder``."""
+    img0 = texture(h, w, 0)
+    H = np.array([[1.0, 0.02, shift[0]], [-0.02, 1.0, shift[1]], [0, 0, 1]])
+    a, b = folder / names[0], folder / names[1]
+    cv2.imwrite(str(a), img0)
+    cv2.imwrite(str(b), cv2.warpPerspective(img0, H, (w, h)))
+    return a, b
 
 
 def assert_one_line_error(capsys, *needles: str) -> None:
@@ -363,11 +368,7 @@ def test_variant_follows_the_weights_file(tmp_path, capsys):
 
     # a pair large enough that the full file's overlap check (80 verified matches) passes it: the
     # fixture's 96x128 pair has 192 coarse cells, too few at the full file's 0.1 threshold
-    img0 = texture(240, 320, 0)
-    H = np.array([[1.0, 0.02, 6.0], [-0.02, 1.0, -4.0], [0, 0, 1]])
-    a, b = tmp_path / "big0.png", tmp_path / "big1.png"
-    cv2.imwrite(str(a), img0)
-    cv2.imwrite(str(b), cv2.warpPerspective(img0, H, (320, 240)))
+    a, b = warped_pair(tmp_path, 240, 320, shift=(6.0, -4.0), names=("big0.png", "big1.png"))
     full = default_weights_path("full")
     assert choose_variant(None, full) == "full"
     assert choose_variant(None, default_weights_path("light")) == "light"
