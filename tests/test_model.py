@@ -494,7 +494,7 @@ def test_the_shipped_full_file_loads_with_its_caveat_and_its_calibrated_defaults
     defaults = read_inference_defaults(path)
     assert {k: defaults[k] for k in ("match_threshold", "fine_iterations", "prewarp")} == {
         "match_threshold": 0.1, "fine_iterations": 2, "prewarp": "similarity"}
-    assert defaults["min_verified_matches"] == 80  # full round 1 of docs/design.md "Pairs that do not overlap"
+    assert defaults["min_verified_matches"] == 80  # docs/design.md "Pairs that do not overlap"
     knots_x, knots_y = defaults["confidence_calibration"]
     assert len(knots_x) >= 2 and knots_y[0] <= 0.5 <= knots_y[-1]
     assert "light file stays the default" in read_caveat(path)
