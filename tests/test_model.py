@@ -502,7 +502,8 @@ def test_the_shipped_full_file_loads_with_its_caveat_and_its_calibrated_defaults
         model = build_model("full")
     assert (model.config.match_threshold, model.config.fine_iterations) == (0.1, 2)
     with pytest.warns(UserWarning, match="a CPU training stage"):
-        assert Matcher(variant="full").prewarp == "similarity"
+        full_matcher = Matcher(variant="full")
+    assert (full_matcher.prewarp, full_matcher.min_verified) == ("similarity", 80)
     state = model.state_dict()
     stored, _ = read_state_dict(path)
     assert set(stored) == set(state)
