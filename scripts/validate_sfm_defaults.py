@@ -140,6 +140,10 @@ ROUNDS: dict[int, dict[str, tuple[list[str], str]]] = {
         "map-share-0.33": (["--map-share", "0.33"], "speed"),
         "map-share-0.33-init-angle-4": (["--map-share", "0.33", "--init-angle", "4"], "speed"),
     },
+    26: {  # the full file instead of the light one (issue 18), after the README's SfM benchmark ran with it;
+        # it matches about 4x slower, so of the pooled AUC@5 deficit, at any time cost (the time is reported)
+        "variant-full": (["--variant", "full"], "deficit-accuracy"),
+    },
 }
 
 

@@ -230,6 +230,23 @@ def test_reconstruct_matches_in_two_processes_as_in_one(tmp_path, capsys):
     assert_one_line_error(capsys, "--jobs must be at least 0")
 
 
+def test_reconstruct_prints_a_weights_caveat_once_with_two_matching_processes(tmp_path, capfd):
+    """Each of ``--jobs 2``'s workers builds its own matcher; only the first prints the weights file's
+    caveat, so a command shows the note once (it showed it once per process, interleaved)."""
+    from affineformer import build_model
+    from affineformer.weights import save_weights, set_caveat
+
+    weights = save_weights(build_model("light", weights=None), tmp_path / "w.safetensors")
+    set_caveat(weights, "an early training stage")
+    imgs = shifted_views(tmp_path / "imgs", 4, seed=5, step_x=3.0)
+    argv = ["reconstruct", str(imgs), str(tmp_path / "out"), *FAST, "--weights", str(weights), "--quiet",
+            "--shard", "0/1", "--jobs", "2"]
+    assert main(argv) == 0
+    out, err = capfd.readouterr()  # the workers' stderr too
+    assert "matched 6 pair(s), 0 already cached" in out and "in 2 processes of" in out
+    assert err.count("w.safetensors: an early training stage") == 1, err
+
+
 def test_reconstruct_shards_resume_and_database(tmp_path, capsys):
     from affineformer.sfm.database import import_pycolmap
 

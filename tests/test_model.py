@@ -509,3 +509,26 @@ def test_the_shipped_full_file_loads_with_its_caveat_and_its_calibrated_defaults
     assert set(stored) == set(state)
     name = "backbone.stem.0.weight"
     assert torch.equal(state[name].half(), stored[name])
+
+
+def test_the_shipped_full_file_returns_no_matches_on_a_pair_of_different_scenes():
+    """The full file's overlap check (``min_verified_matches`` 80, docs/design.md "Pairs that do not
+    overlap"): the demo photo against a rendered room, two different scenes, gives no match at the
+    file's defaults, while the same pair with the check off gets some (so the check is what empties it)
+    and the demo pair itself, one scene, keeps more than 80."""
+    from pathlib import Path
+
+    from affineformer.data.synthetic import render_pair
+    from affineformer.inference import Matcher
+
+    assets = Path(affineformer.__file__).parent / "assets"
+    photo, other_photo = str(assets / "sample0.jpg"), str(assets / "sample1.jpg")
+    room = (render_pair(5, 0, 640, 480, difficulty=0.3)["image0"][0].numpy() * 255).astype(np.uint8)
+    with pytest.warns(UserWarning, match="a CPU training stage"):
+        shipped = Matcher(variant="full", device="cpu")
+    with pytest.warns(UserWarning, match="a CPU training stage"):
+        unchecked = Matcher(variant="full", device="cpu", min_verified=0)
+    assert shipped.min_verified == 80
+    assert len(unchecked.match(photo, room)) > 0
+    assert len(shipped.match(photo, room)) == 0
+    assert len(shipped.match(photo, other_photo)) > 80

@@ -144,8 +144,10 @@ def weights_arg(value: str) -> str | None:
     return None if value.lower() == "none" else value
 
 
-def build_matcher(args: argparse.Namespace):
-    """A :class:`~affineformer.Matcher` from the shared options; model warnings become one-line notes."""
+def build_matcher(args: argparse.Namespace, warn: bool = True):
+    """A :class:`~affineformer.Matcher` from the shared options; model warnings (a weights file's caveat)
+    become one-line notes on stderr, or are dropped with ``warn=False`` (a process that is not the first
+    to build the same matcher in one command, so that the note is printed once)."""
     import sys
     import warnings
 
@@ -169,7 +171,7 @@ def build_matcher(args: argparse.Namespace):
             backend=getattr(args, "backend", "torch"),
             onnx=getattr(args, "onnx", None),
         )
-    for w in caught:
+    for w in caught if warn else ():
         print(f"warning: {str(w.message).splitlines()[0]}", file=sys.stderr)
     return matcher
 

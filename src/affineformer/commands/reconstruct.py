@@ -508,6 +508,7 @@ def run(args: argparse.Namespace) -> int:
         m = match_fn.matcher  # None when every pair came from the cache or the workers matched them
         how = "" if m is None else f" on {m.device.type} ({m.precision})"
         if m is None and new:  # matched here by worker processes
+            match_fn.warn = False  # the first worker printed the file's caveat
             how = (f" on {matcher_device(args)} ({json.loads(settings)['precision']}) in {jobs} processes of "
                    f"{threads} thread{'s' if threads > 1 else ''}")
         counts = f"{new} pair(s), {cached} already cached ({len(todo)} of {len(pairs)} pairs)"
@@ -698,7 +699,7 @@ def refine_model(args: argparse.Namespace, images, model_path, match_fn=None, ma
 
     pycolmap = import_pycolmap()
     report = pycolmap.logging.minloglevel <= 0  # read once: pycolmap calls may reset the level
-    matcher = getattr(match_fn, "matcher", None) or build_matcher(args)
+    matcher = getattr(match_fn, "matcher", None) or build_matcher(args, warn=getattr(match_fn, "warn", True))
     rec = pycolmap.Reconstruction(str(model_path))
     loose = map_error is not None and map_error > args.max_error
     fixed = getattr(args, "camera_params", None) is not None  # known cameras stay as given
@@ -794,10 +795,13 @@ def matching_jobs(args: argparse.Namespace) -> tuple[int, int, int]:
 
 class PairMatcher:
     """``(name0, name1) -> (keypoints0, keypoints1, confidence)``; builds the model on first use and keeps
-    the most recently used images loaded."""
+    the most recently used images loaded. ``warn``: print the weights file's caveat when the model is
+    built (the matching workers after the first, and the refinement after workers matched, set it
+    False: one note per command)."""
 
     def __init__(self, args: argparse.Namespace, image_dir, keep: int = 16) -> None:
         self.args, self.image_dir, self.keep = args, image_dir, keep
+        self.warn = True
         self.matcher = None
         self.images: dict = {}
 
@@ -813,7 +817,8 @@ class PairMatcher:
             from .match import build_matcher
 
             # every match is cached; --min-confidence applies when the cache is read
-            self.matcher = build_matcher(argparse.Namespace(**{**vars(self.args), "min_confidence": 0.0}))
+            self.matcher = build_matcher(argparse.Namespace(**{**vars(self.args), "min_confidence": 0.0}),
+                                         warn=self.warn)
             self.matcher.feature_cache = self.keep  # an image's backbone runs once for its pairs
         result = self.matcher.match(self._image(name0), self._image(name1))
         return result.keypoints0, result.keypoints1, result.confidence

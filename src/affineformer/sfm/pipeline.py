@@ -137,10 +137,14 @@ def _exit_on_sigterm() -> None:
 
 
 def _match_worker(match_fn: MatchFn, pairs: list[Pair], cache_dir: Path, settings: str, threads: int,
-                  queue) -> None:
+                  queue, first: bool = True) -> None:
     """One worker of :func:`match_in_processes`: match and cache ``pairs``, reporting each pair done
-    (``("done", None)``), a failure (``("error", one line)``), and its end (``("exit", None)``)."""
+    (``("done", None)``), a failure (``("error", one line)``), and its end (``("exit", None)``).
+    A worker other than the ``first`` turns off the notes of a ``match_fn`` that has a ``warn``
+    attribute (``reconstruct``'s ``PairMatcher``), so that a weights file's caveat prints once."""
     _exit_on_sigterm()
+    if not first and hasattr(match_fn, "warn"):
+        match_fn.warn = False
     import torch
 
     torch.set_num_threads(threads)
@@ -177,8 +181,9 @@ def match_in_processes(
     threads = max(1, torch.get_num_threads() // jobs) if threads is None else int(threads)
     ctx = mp.get_context("spawn")  # no fork of a process whose torch thread pools already run
     messages = ctx.Queue()
-    procs = [ctx.Process(target=_match_worker, args=(match_fn, chunk, cache_dir, settings, threads, messages),
-                         daemon=True) for chunk in contiguous_chunks(todo, jobs)]
+    procs = [ctx.Process(target=_match_worker, args=(match_fn, chunk, cache_dir, settings, threads, messages,
+                                                     k == 0), daemon=True)
+             for k, chunk in enumerate(contiguous_chunks(todo, jobs))]
     error, running = None, len(procs)
     with tqdm(total=len(todo), desc=f"matching ({jobs} processes)", unit="pair", disable=not progress) as bar:
         try:
