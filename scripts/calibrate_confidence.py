@@ -35,6 +35,14 @@ CORRECT_EPIPOLAR = 1e-4
 CORRECT_PX = 3.0
 
 
+def raw_scores(matcher) -> None:
+    """Make ``matcher`` return its raw scores, every match: no calibration map and no confidence floor.
+    A file's ``min_confidence`` floor (0.8 on the shipped light file) is a threshold on the *calibrated*
+    confidence; left on, it cut the raw scores below 0.8 out of the fit (a bug until 2026-12-25)."""
+    matcher.calibration = None
+    matcher.min_confidence = 0.0
+
+
 def labels(pair, k0: np.ndarray, k1: np.ndarray) -> np.ndarray:
     """Bool ``(K,)``: which matches of ``pair`` are correct (module docstring)."""
     from affineformer.evaluation import metrics
@@ -74,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
     except UserError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    method.matcher.calibration = None  # fit on the raw scores
+    raw_scores(method.matcher)
 
     scores, correct, per_bench = [], [], {}
     for name, bench in benches.items():
@@ -105,6 +113,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = {}
     for t in thresholds:
         m = build_method("affineformer", variant=args.variant, weights=str(path), threshold=t)
+        m.matcher.calibration = knots  # the matcher as it will ship: the new map under the file's floor
         m.name = f"threshold={t:g}"
         r = evaluate(benches["real-val"], [m], EvalConfig(), progress=False)["methods"][m.name]
         rows[t] = r

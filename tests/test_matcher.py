@@ -417,3 +417,26 @@ def test_min_verified_returns_nothing_for_a_pair_with_too_few_epipolar_inliers(p
     assert len(refused) == 0 and refused.keypoints0.shape == (0, 2)
     with pytest.raises(UserError, match="min_verified"):
         Matcher("light", weights=None, device="cpu", min_verified=-1)
+
+
+def test_the_calibration_script_fits_every_raw_score_under_a_files_floor(pair, load_script):
+    """scripts/calibrate_confidence.py fits its map on the raw scores of every match: the shipped file's
+    floor (0.8, a threshold on the *calibrated* confidence) and its map are off while it collects them,
+    so the fit sees the scores the floor would cut (docs/weights.md "Stage 17": before the fix it saw
+    only raw scores of at least 0.8)."""
+    script = load_script("calibrate_confidence")
+    common = {"variant": "light", "weights": "default", "device": "cpu", "threshold": 0.0,
+              "min_verified": 0, "prewarp": "none"}
+    shipped = Matcher(**common)
+    assert shipped.min_confidence == 0.8 and shipped.calibration is not None
+    unmapped_only = Matcher(**common)  # what the script did before: the map off, the floor left on
+    unmapped_only.calibration = None
+    cut = unmapped_only.match(*pair)
+    script.raw_scores(shipped)
+    raw = shipped.match(*pair)
+    reference = Matcher(**common, min_confidence=0.0)
+    reference.calibration = None
+    expected = reference.match(*pair)
+    np.testing.assert_array_equal(raw.keypoints0, expected.keypoints0)
+    np.testing.assert_array_equal(raw.confidence, expected.confidence)
+    assert float(raw.confidence.min()) < 0.8 and len(cut) == int((raw.confidence >= 0.8).sum()) < len(raw)
