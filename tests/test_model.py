@@ -516,13 +516,11 @@ def test_the_shipped_full_file_returns_no_matches_on_a_pair_of_different_scenes(
     overlap"): the demo photo against a rendered room, two different scenes, gives no match at the
     file's defaults, while the same pair with the check off gets some (so the check is what empties it)
     and the demo pair itself, one scene, keeps more than 80."""
-    from pathlib import Path
-
     from affineformer.data.synthetic import render_pair
     from affineformer.inference import Matcher
+    from test_layout import ASSETS
 
-    assets = Path(affineformer.__file__).parent / "assets"
-    photo, other_photo = str(assets / "sample0.jpg"), str(assets / "sample1.jpg")
+    photo, other_photo = str(ASSETS / "sample0.jpg"), str(ASSETS / "sample1.jpg")
     room = (render_pair(5, 0, 640, 480, difficulty=0.3)["image0"][0].numpy() * 255).astype(np.uint8)
     with pytest.warns(UserWarning, match="a CPU training stage"):
         shipped = Matcher(variant="full", device="cpu")
