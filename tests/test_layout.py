@@ -59,15 +59,16 @@ def test_sample_pair_gives_the_same_matches_as_before_the_move(tmp_path):
     The stage-7 file (threshold 0.01) gave 2573 matches, 2559 within 3 px of the pair's homography,
     before and after the network moved into affineformer.model and the prewarp into the matcher layer;
     v2 (threshold 0.02, docs/weights.md) gave 2566 and 2561; with its confidence floor 0.8 (round 15 of
-    docs/design.md "Real footage in training") it gives 2510 and 2509."""
+    docs/design.md "Real footage in training") 2510 and 2509; stage 17 (threshold 0.05, its refitted
+    calibration, docs/weights.md) gives 2580 and 2579."""
     out = tmp_path / "m.npz"
     pair = [str(ASSETS / "sample0.jpg"), str(ASSETS / "sample1.jpg")]
     assert main(["match", *pair, "-o", str(out), "--device", "cpu", "--precision", "fp32"]) == 0
     res = np.load(out)
     k0, k1 = res["keypoints0"].astype(np.float64), res["keypoints1"].astype(np.float64)
     err = homography_transfer_error(np.loadtxt(ASSETS / "sample_H_0to1.txt"), k0, k1)
-    assert len(k0) == 2510
-    assert int(np.sum(err < 3)) == 2509
+    assert len(k0) == 2580
+    assert int(np.sum(err < 3)) == 2579
 
 
 def test_public_names_stay_where_users_import_them():

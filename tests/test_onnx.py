@@ -58,14 +58,19 @@ def _network_outputs(network, im0: np.ndarray, im1: np.ndarray) -> dict:
 def _compare(a: dict, b: dict) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
     """Share of ``a``'s coarse matches (keypoints0) that ``b`` has; over the shared ones the
     keypoints1 gaps (px), the confidence gaps and ``a``'s confidences."""
-    # keyed to 0.01 px: after a prewarp the keypoints0 are mapped back from the warped frame
-    keys_a, keys_b = (
-        np.round(np.asarray(x["keypoints0"], np.float64) * 100).astype(np.int64) for x in (a, b)
-    )
-    index = {tuple(p): n for n, p in enumerate(keys_b)}
-    pairs = [(n, index[tuple(p)]) for n, p in enumerate(keys_a) if tuple(p) in index]
-    ia, ib = (np.array(v, dtype=int) for v in zip(*pairs, strict=True))
-    share = len(pairs) / max(len(a["keypoints0"]), len(b["keypoints0"]))
+    from scipy.spatial import cKDTree
+
+    # a match is shared when b has one whose keypoints0 lies within TOL_PX: without a prewarp the
+    # keypoints0 are cell centres and agree exactly; after one they are mapped back from the warped
+    # frame by a homography fitted to each runtime's first pass, and a first pass that differs by one
+    # match at the threshold (stage 17: a score of 0.05006 against the threshold 0.05) moves them by a
+    # few 1e-3 px, enough to split keys rounded to 0.01 px
+    k0a, k0b = (np.asarray(x["keypoints0"], np.float64) for x in (a, b))
+    dist, nearest = cKDTree(k0b).query(k0a)
+    ia = np.flatnonzero(dist < TOL_PX)
+    ib = nearest[ia]
+    assert len(np.unique(ib)) == len(ib)  # one-to-one: coarse cells are 8 px apart
+    share = len(ia) / max(len(k0a), len(k0b))
     gap = np.abs(a["keypoints1"][ia] - b["keypoints1"][ib]).max(axis=1)
     conf_gap = np.abs(a["confidence"][ia] - b["confidence"][ib])
     return share, gap, conf_gap, a["confidence"][ia]
@@ -76,12 +81,22 @@ def test_exported_graph_reproduces_pytorch_on_the_sample_pair(matchers, sample):
     ref = _network_outputs(torch_m.model, *sample)
     got = _network_outputs(onnx_m.model, *sample)
     assert len(ref["keypoints0"]) > 300  # the refinement path ran on many matches
-    # the same coarse matches, in the same order
-    np.testing.assert_array_equal(got["keypoints0"], ref["keypoints0"])
-    assert np.abs(got["keypoints1"] - ref["keypoints1"]).max() < TOL_PX
     # the dual-softmax products differ by reduction order between the runtimes: 4e-3 at most with the
-    # v2 weights (sharper scores), the bound the other comparisons here use
-    assert np.abs(got["confidence"] - ref["confidence"]).max() < 5e-3
+    # v2 weights, 6.1e-3 with stage 17's; the bound of the other size comparisons here
+    bound = 1e-2
+    # the same coarse matches, in the same order, except a match whose score lies within that bound of
+    # the threshold (stage 17 has one on this pair, 0.05006 against 0.05, which only PyTorch keeps)
+    threshold = torch_m.model.config.match_threshold
+    sets = [{tuple(p) for p in x["keypoints0"]} for x in (ref, got)]
+    for x, other in ((ref, sets[1]), (got, sets[0])):
+        alone = np.array([tuple(p) not in other for p in x["keypoints0"]])
+        assert np.all(np.abs(x["confidence"][alone] - threshold) < bound), x["confidence"][alone]
+        assert alone.sum() <= 2
+    keep_ref = np.array([tuple(p) in sets[1] for p in ref["keypoints0"]])
+    keep_got = np.array([tuple(p) in sets[0] for p in got["keypoints0"]])
+    np.testing.assert_array_equal(got["keypoints0"][keep_got], ref["keypoints0"][keep_ref])
+    assert np.abs(got["keypoints1"][keep_got] - ref["keypoints1"][keep_ref]).max() < TOL_PX
+    assert np.abs(got["confidence"][keep_got] - ref["confidence"][keep_ref]).max() < bound
 
 
 @pytest.mark.parametrize(

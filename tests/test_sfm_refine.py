@@ -76,7 +76,12 @@ def test_reconstruct_with_track_refinement(tmp_path, capsys):
     # every stage of the run has its seconds, in timings.json and in the benchmark's statistics
     stages = ("matching", "merge", "database", "verification", "mapping", "refinement")
     timings = json.loads((tmp_path / "work" / "timings.json").read_text())
-    assert set(timings) == set(stages) and all(v >= 0 for v in timings.values())
+    # plus the global-mapper retry when the incremental mapping registered too few of the six frames
+    # (reconstruct's --retry-partial; with the stage-17 light file it maps fewer here and the retry
+    # registers the rest, which the asserts above check)
+    retried = "mapping_global_retry" in timings
+    assert set(timings) == set(stages) | ({"mapping_global_retry"} if retried else set())
+    assert all(v >= 0 for v in timings.values())
     assert timings["matching"] > 0 and timings["mapping"] > 0
     assert {f"seconds_{k}" for k in stages} <= set(stats)
     assert "pairs/s" in next(ln for ln in out.splitlines() if ln.startswith("matched "))
