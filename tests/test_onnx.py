@@ -88,12 +88,11 @@ def test_exported_graph_reproduces_pytorch_on_the_sample_pair(matchers, sample):
     # the threshold (stage 17 has one on this pair, 0.05006 against 0.05, which only PyTorch keeps)
     threshold = torch_m.model.config.match_threshold
     sets = [{tuple(p) for p in x["keypoints0"]} for x in (ref, got)]
-    for x, other in ((ref, sets[1]), (got, sets[0])):
-        alone = np.array([tuple(p) not in other for p in x["keypoints0"]])
-        assert np.all(np.abs(x["confidence"][alone] - threshold) < bound), x["confidence"][alone]
-        assert alone.sum() <= 2
-    keep_ref = np.array([tuple(p) in sets[1] for p in ref["keypoints0"]])
-    keep_got = np.array([tuple(p) in sets[0] for p in got["keypoints0"]])
+    keep_ref, keep_got = (np.array([tuple(p) in other for p in x["keypoints0"]])
+                          for x, other in ((ref, sets[1]), (got, sets[0])))
+    for x, keep in ((ref, keep_ref), (got, keep_got)):
+        alone = x["confidence"][~keep]
+        assert np.all(np.abs(alone - threshold) < bound) and len(alone) <= 2, alone
     np.testing.assert_array_equal(got["keypoints0"][keep_got], ref["keypoints0"][keep_ref])
     assert np.abs(got["keypoints1"][keep_got] - ref["keypoints1"][keep_ref]).max() < TOL_PX
     assert np.abs(got["confidence"][keep_got] - ref["confidence"][keep_ref]).max() < bound

@@ -79,8 +79,7 @@ def test_reconstruct_with_track_refinement(tmp_path, capsys):
     # plus the global-mapper retry when the incremental mapping registered too few of the six frames
     # (reconstruct's --retry-partial; with the stage-17 light file it maps fewer here and the retry
     # registers the rest, which the asserts above check)
-    retried = "mapping_global_retry" in timings
-    assert set(timings) == set(stages) | ({"mapping_global_retry"} if retried else set())
+    assert set(stages) <= set(timings) <= set(stages) | {"mapping_global_retry"}
     assert all(v >= 0 for v in timings.values())
     assert timings["matching"] > 0 and timings["mapping"] > 0
     assert {f"seconds_{k}" for k in stages} <= set(stats)
