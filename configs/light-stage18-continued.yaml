@@ -6,7 +6,7 @@
 # Build the real train scene first: python scripts/build_real_benchmark.py --only dlib-bobot-table
 #   affineformer train --config configs/light-stage18-continued.yaml --output runs/stage18 \
 #     --init-weights src/affineformer/weights/affineformer-light.safetensors --precision auto \
-#     --max-minutes 60 --export-weights runs/stage18.safetensors
+#     --max-minutes 85 --export-weights runs/stage18.safetensors
 base: synthetic-light-stage7.yaml   # everything not restated here (lists are restated whole)
 data:
   train:

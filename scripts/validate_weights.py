@@ -15,7 +15,10 @@ most ``--homography-slack`` (1.0) lower. Exit status 0 either way; the verdict i
 
 A candidate of another variant (``full`` against the shipped ``light``, from its file's config)
 keeps its own inference defaults, since the baseline's are fitted to another network (a file without
-any runs with the paper's settings).
+any runs with the paper's settings). ``--keep-candidate-defaults`` does the same for a candidate of
+the baseline's variant: for a candidate whose threshold and confidence map were refitted on the same
+pairs as the baseline's (``scripts/calibrate_confidence.py --write`` on a copy), so that both are
+tuned alike (docs/design.md "Real footage in training", the result of round 17).
 
 An inference round judges a matcher option instead of new tensors: ``--candidate-option KEY=VALUE``
 (repeatable; for example ``min_confidence=0.5``) builds the candidate with that option of
@@ -54,6 +57,27 @@ def verdict(
     return ok, lines
 
 
+def candidate_defaults(
+    baseline: dict, candidate: dict, same_variant: bool, keep: bool
+) -> tuple[dict | None, str]:
+    """Which inference defaults the candidate runs with: ``(to_write, message)``.
+
+    ``baseline`` / ``candidate``: the two files' inference metadata. ``to_write`` is the baseline's
+    metadata when it must be written into the candidate (same variant, ``keep`` off, metadata
+    differing), else None; ``message`` says what was decided ("" when nothing is to say).
+    """
+    shown = str({k: v for k, v in candidate.items() if k != "confidence_calibration"})
+    if not same_variant:
+        return None, f"the candidate is of another variant: it keeps its own inference defaults {shown}"
+    if keep:
+        note = ("" if "confidence_calibration" in candidate or "confidence_calibration" not in baseline
+                else " (it has no confidence map, the baseline has one)")
+        return None, f"the candidate keeps its own inference defaults {shown}{note}"
+    if candidate != baseline:
+        return dict(baseline), "wrote the baseline's inference defaults into the candidate"
+    return None, ""
+
+
 def parse_options(items: list[str]) -> dict:
     """``["KEY=VALUE", ...]`` -> ``{KEY: VALUE}``, each value read as JSON where it parses (numbers,
     booleans, null), else kept as a string; a ValueError names an item without ``=`` or a key not in
@@ -89,6 +113,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--output", default=None, help="write both results as JSON here")
     ap.add_argument("--stream", type=int, default=777,
                     help="seed of the rendered and photo-homography validation pairs (default 777)")
+    ap.add_argument("--keep-candidate-defaults", action="store_true",
+                    help="a candidate of the baseline's variant keeps its own inference metadata "
+                         "(for a candidate refitted like the baseline) instead of the baseline's")
     ap.add_argument("--candidate-option", action="append", default=[], metavar="KEY=VALUE",
                     help="build the candidate with this matcher option (repeatable)")
     args = ap.parse_args(argv)
@@ -116,13 +143,13 @@ def main(argv: list[str] | None = None) -> int:
         inference = read_inference_defaults(baseline)
         variants = {label: read_variant(path) or "light"
                     for label, path in (("baseline", baseline), ("candidate", candidate))}
-        if variants["candidate"] != variants["baseline"]:
-            print(f"the candidate is a {variants['candidate']} file: it keeps its own inference defaults "
-                  + str({k: v for k, v in read_inference_defaults(candidate).items()
-                         if k != "confidence_calibration"}))
-        elif read_inference_defaults(candidate) != inference:
-            set_inference_defaults(candidate, inference)
-            print(f"wrote the baseline's inference defaults into {candidate}")
+        to_write, message = candidate_defaults(
+            inference, read_inference_defaults(candidate), variants["candidate"] == variants["baseline"],
+            args.keep_candidate_defaults)
+        if to_write is not None:
+            set_inference_defaults(candidate, to_write)
+        if message:
+            print(f"{message} ({variants['candidate']}, {candidate})")
         benches = validation_benchmarks(args.pose_pairs, args.homography_pairs, False, args.cache_dir,
                                         seed=args.stream)
         methods = []

@@ -309,6 +309,25 @@ def test_validate_weights_candidate_options(load_script):
     assert tuple(params[4:]) == AFFINEFORMER_OPTIONS
 
 
+def test_validate_weights_candidate_defaults(load_script):
+    """A same-variant candidate runs with the baseline's inference metadata unless it is told to keep
+    its own (a candidate refitted like the baseline); another variant always keeps its own."""
+    mod = load_script("validate_weights")
+    base = {"match_threshold": 0.05, "confidence_calibration": [[0.0, 0.0], [1.0, 1.0]],
+            "min_confidence": 0.8}
+    refit = {"match_threshold": 0.02, "confidence_calibration": [[0.0, 0.1], [1.0, 1.0]],
+             "min_confidence": 0.8}
+    to_write, msg = mod.candidate_defaults(base, refit, same_variant=True, keep=False)
+    assert to_write == base and to_write is not base and "wrote the baseline's" in msg
+    assert mod.candidate_defaults(base, dict(base), True, False) == (None, "")  # nothing to write
+    to_write, msg = mod.candidate_defaults(base, refit, True, keep=True)
+    assert to_write is None and "keeps its own" in msg and "0.02" in msg and "no confidence map" not in msg
+    _, msg = mod.candidate_defaults(base, {"match_threshold": 0.2}, True, keep=True)
+    assert "no confidence map" in msg
+    to_write, msg = mod.candidate_defaults(base, refit, same_variant=False, keep=False)
+    assert to_write is None and "another variant" in msg
+
+
 def test_validation_benchmarks_need_the_training_photos(tmp_path, monkeypatch):
     from affineformer.evaluation import benchmarks
 
